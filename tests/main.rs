@@ -1,2 +1,15 @@
-#[test]
-fn placeholder() {}
+//! echelon's integration tests: the real `echelon` binary and its processes over
+//! real iceoryx2 shared memory. One harness binary (ripgrep's layout); every test
+//! runs in an iceoryx2 domain of its own, so they run in parallel safely.
+//!
+//! The allocator below counts heap allocations of the threads that ask for it,
+//! so a test can assert that a node's steady-state loop allocates nothing.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+mod support;
+
+mod spine;
+
+#[global_allocator]
+static ALLOCATOR: support::alloc::CountingAllocator = support::alloc::CountingAllocator;

@@ -1,1 +1,153 @@
-fn main() {}
+//! `echelon`: launch, check, run and inspect a stack of echelon processes.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use echelon::{bench, introspect, manifest, node, registry, supervisor};
+use interfaces::runtime::Domain;
+
+/// Exit code for a manifest or argument the command refused (nothing started).
+const EXIT_BAD_INPUT: u8 = 2;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "echelon",
+    version,
+    about = "Multi-robot formation control: launch, check and inspect a stack"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Start every process of a manifest, supervise them, stop them in reverse order.
+    Launch {
+        /// The launch manifest (TOML).
+        file: PathBuf,
+        /// Record the stack to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Override the manifest's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override a manifest value, e.g. `--set process.ticker.params.rate_hz=5`.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Run in this iceoryx2 domain instead of a fresh one.
+        #[arg(long)]
+        domain: Option<String>,
+        /// Grace period between SIGINT and SIGKILL when stopping a process, ms.
+        #[arg(long, default_value_t = 3000)]
+        grace_ms: u64,
+    },
+    /// Validate a manifest without running anything.
+    Check {
+        file: PathBuf,
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
+    /// Run one process of a stack (what `launch` does for each child).
+    Node(node::NodeArgs),
+    /// List the live topics of a running stack: type, publishers, subscribers, rate.
+    Topics(introspect::TopicsArgs),
+    /// Print the messages of a topic as they arrive.
+    Echo(introspect::EchoArgs),
+    /// Measure latency (medians and tails, beside a baseline, in one run).
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Launch {
+            file,
+            record,
+            seed,
+            sets,
+            domain,
+            grace_ms,
+        } => {
+            let _span = interfaces::runtime::logging::init("launch");
+            if record.is_some() {
+                eprintln!(
+                    "echelon: --record: this build has no recorder node yet (it arrives with the MCAP recorder); nothing started"
+                );
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+            let mut sets = sets;
+            if let Some(seed) = seed {
+                sets.push(format!("seed={seed}"));
+            }
+            let manifest = match manifest::load(&file, &sets, &registry::kind_specs()) {
+                Ok(m) => m,
+                Err(e) => {
+                    eprintln!("echelon: {e}");
+                    return ExitCode::from(EXIT_BAD_INPUT);
+                }
+            };
+            exit(launch(&manifest, domain, grace_ms))
+        }
+        Command::Check { file, sets } => {
+            match manifest::load(&file, &sets, &registry::kind_specs()) {
+                Ok(m) => {
+                    println!(
+                        "{}: ok: stack {:?}, {} process(es) in start order: {}",
+                        file.display(),
+                        m.name,
+                        m.processes.len(),
+                        m.processes
+                            .iter()
+                            .map(|p| p.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("echelon: {e}");
+                    ExitCode::from(EXIT_BAD_INPUT)
+                }
+            }
+        }
+        Command::Node(args) => exit(node::run(args)),
+        Command::Topics(args) => exit(introspect::topics(args)),
+        Command::Echo(args) => exit(introspect::echo(args)),
+        Command::Bench(args) => exit(bench::run(args)),
+    }
+}
+
+fn launch(manifest: &manifest::Manifest, domain: Option<String>, grace_ms: u64) -> Result<()> {
+    let domain = match domain {
+        Some(d) => Domain::new(&d)?,
+        None => Domain::generate(&manifest.name),
+    };
+    // Said on stderr, first, so that tools (and tests) can find the stack.
+    eprintln!("echelon: stack {:?} in domain {}", manifest.name, domain);
+    let options = supervisor::LaunchOptions {
+        exe: std::env::current_exe().context("locate the echelon binary")?,
+        domain,
+        grace: std::time::Duration::from_millis(grace_ms),
+    };
+    let outcome = supervisor::launch(manifest, &options)?;
+    match outcome {
+        supervisor::Outcome::Failed(why) => anyhow::bail!("stack failed: {why}"),
+        other => {
+            tracing::info!("stack ended: {other:?}");
+            Ok(())
+        }
+    }
+}
+
+fn exit(result: Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("echelon: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

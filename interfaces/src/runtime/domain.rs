@@ -1,0 +1,171 @@
+//! Stack domains: one isolated iceoryx2 instance per launch.
+//!
+//! A domain is an iceoryx2 `global.prefix` (research/iceoryx2.md §3): every
+//! shared-memory object and file of the stack starts with it, so two stacks on
+//! one machine (two launches, or parallel tests) never meet.
+
+use std::fmt;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+
+use super::RuntimeError;
+
+/// The longest domain name we accept; iceoryx2 builds file names from it.
+pub const MAX_DOMAIN_LEN: usize = 40;
+
+/// The environment variable through which the launcher hands its domain to
+/// children, and which `echelon node`, `topics` and `echo` read by default.
+pub const DOMAIN_ENV: &str = "ECHELON_DOMAIN";
+
+/// The domain used when nothing else is given (a process started by hand).
+pub const DEFAULT_DOMAIN: &str = "echelon";
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Domain {
+    name: String,
+}
+
+impl Domain {
+    /// A domain by name: ASCII letters, digits and `-`, at most
+    /// [`MAX_DOMAIN_LEN`] characters.
+    pub fn new(name: &str) -> Result<Domain, RuntimeError> {
+        let valid = !name.is_empty()
+            && name.len() <= MAX_DOMAIN_LEN
+            && name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-');
+        if valid {
+            Ok(Domain {
+                name: name.to_owned(),
+            })
+        } else {
+            Err(RuntimeError::InvalidDomain(name.to_owned()))
+        }
+    }
+
+    /// A fresh domain for one launch, unique on this machine: the launcher's pid
+    /// and the wall-clock nanoseconds (the domain name never reaches a
+    /// recording, so this does not disturb determinism).
+    pub fn generate(stack_name: &str) -> Domain {
+        let nanos = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        let stem: String = stack_name
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric())
+            .take(12)
+            .collect();
+        let name = format!("{stem}-{:x}-{:x}", std::process::id(), nanos & 0xffff_ffff);
+        Domain { name }
+    }
+
+    /// The domain from [`DOMAIN_ENV`], or [`DEFAULT_DOMAIN`].
+    pub fn from_env() -> Result<Domain, RuntimeError> {
+        match std::env::var(DOMAIN_ENV) {
+            Ok(name) => Domain::new(&name),
+            Err(_) => Domain::new(DEFAULT_DOMAIN),
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The iceoryx2 prefix: the name and a `_` that no name contains, so domain
+    /// `a` never matches the files of domain `ab`.
+    pub fn prefix(&self) -> String {
+        format!("{}_", self.name)
+    }
+
+    /// The iceoryx2 configuration of this domain: library defaults (no config
+    /// file is read, so every process of a stack agrees) with our prefix.
+    pub fn iceoryx_config(&self) -> Result<Config, RuntimeError> {
+        let mut config = Config::default();
+        config.global.prefix = FileName::new(self.prefix().as_bytes())
+            .map_err(|_| RuntimeError::InvalidDomain(self.name.clone()))?;
+        Ok(config)
+    }
+
+    /// Removes what the domain left on this machine once none of its processes
+    /// runs: stale resources of dead nodes, then every file under `/dev/shm` and
+    /// the iceoryx2 root whose name starts with the prefix (the per-prefix
+    /// management segment is kept by iceoryx2 by design, §1.7). Returns how many
+    /// files were removed.
+    ///
+    /// Call it only when no process of the domain is alive.
+    pub fn remove_resources(&self) -> Result<usize, RuntimeError> {
+        let config = self.iceoryx_config()?;
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        });
+        let prefix = self.prefix();
+        let root = String::from_utf8_lossy(config.global.root_path().as_bytes()).into_owned();
+        let mut removed = 0;
+        for dir in ["/dev/shm".to_owned(), root] {
+            removed += remove_prefixed(std::path::Path::new(&dir), &prefix);
+        }
+        Ok(removed)
+    }
+}
+
+/// Removes files (recursively below `dir`) whose name starts with `prefix`.
+fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Ok(kind) = entry.file_type() else {
+            continue;
+        };
+        if kind.is_dir() {
+            removed += remove_prefixed(&path, prefix);
+        } else if entry.file_name().to_string_lossy().starts_with(prefix)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+impl fmt::Display for Domain {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_restricted_to_portable_characters() {
+        assert!(Domain::new("demo-1a2b").is_ok());
+        assert!(Domain::new("").is_err());
+        assert!(Domain::new("a_b").is_err(), "`_` is our prefix terminator");
+        assert!(Domain::new("a/b").is_err());
+        assert!(Domain::new(&"x".repeat(MAX_DOMAIN_LEN + 1)).is_err());
+    }
+
+    #[test]
+    fn generated_domains_are_valid_names() {
+        let a = Domain::generate("ch5 flexible!");
+        let b = Domain::generate("ch5 flexible!");
+        assert!(Domain::new(a.name()).is_ok(), "{a}");
+        assert!(Domain::new(b.name()).is_ok(), "{b}");
+        assert!(a.name().starts_with("ch5flexible-"));
+    }
+
+    #[test]
+    fn prefixes_of_distinct_domains_never_overlap() {
+        let a = Domain::new("ab").unwrap().prefix();
+        let b = Domain::new("abc").unwrap().prefix();
+        assert!(!b.starts_with(&a));
+    }
+}

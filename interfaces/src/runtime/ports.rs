@@ -1,0 +1,159 @@
+//! Typed ports: a publisher with its notifier, a subscriber with its listener.
+//!
+//! DESIGN §2: a topic is a pub-sub service plus an event service of the same
+//! name; a publisher sends, then notifies, and a consumer sleeps in a WaitSet on
+//! its listener. These two types make that pairing impossible to get wrong.
+
+use std::fmt::Debug;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+
+use crate::msg::{Message, SourceName};
+use crate::topic::TopicName;
+
+use super::RuntimeError;
+
+/// Publishes `T` on one topic and wakes its consumers.
+pub struct Publication<T: Message + Debug> {
+    topic: String,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    source: SourceName,
+    next_seq: u64,
+}
+
+impl<T: Message + Debug> Publication<T> {
+    pub(super) fn new(
+        topic: &TopicName<T>,
+        publisher: Publisher<ipc::Service, T, ()>,
+        notifier: Notifier<ipc::Service>,
+        source: SourceName,
+    ) -> Self {
+        Publication {
+            topic: topic.as_str().to_owned(),
+            publisher,
+            notifier,
+            source,
+            next_seq: 0,
+        }
+    }
+
+    /// Sends `message` and notifies the listeners. The header's sequence number
+    /// and source are filled in here; its time of validity is the caller's.
+    /// Returns how many subscribers received it.
+    pub fn publish(&mut self, message: &T) -> Result<usize, RuntimeError> {
+        let mut message = *message;
+        let header = message.header_mut();
+        header.seq = self.next_seq;
+        header.source = self.source;
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::port(&self.topic, "loan a sample", e))?;
+        let delivered = sample
+            .write_payload(message)
+            .send()
+            .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
+        self.next_seq += 1;
+        self.notifier
+            .notify()
+            .map_err(|e| RuntimeError::port(&self.topic, "notify", e))?;
+        Ok(delivered)
+    }
+
+    /// The sequence number the next message will carry.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+}
+
+/// Receives `T` from one topic; its listener is what a WaitSet waits on.
+pub struct Subscription<T: Message + Debug> {
+    topic: String,
+    service: PubSubService<T>,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+}
+
+pub(super) type PubSubService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+impl<T: Message + Debug> Subscription<T> {
+    pub(super) fn new(
+        topic: &TopicName<T>,
+        service: PubSubService<T>,
+        subscriber: Subscriber<ipc::Service, T, ()>,
+        listener: Listener<ipc::Service>,
+    ) -> Self {
+        Subscription {
+            topic: topic.as_str().to_owned(),
+            service,
+            subscriber,
+            listener,
+        }
+    }
+
+    /// Calls `f` on every message that has arrived, oldest first, in shared
+    /// memory (no copy). Returns how many there were.
+    pub fn for_each(&self, mut f: impl FnMut(&T)) -> Result<usize, RuntimeError> {
+        let mut count = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RuntimeError::port(&self.topic, "receive", e))?
+        {
+            f(&sample);
+            count += 1;
+        }
+        Ok(count)
+    }
+
+    /// Drains the queue and returns a copy of the newest message, if any.
+    pub fn latest(&self) -> Result<Option<T>, RuntimeError> {
+        let mut newest = None;
+        self.for_each(|m| newest = Some(*m))?;
+        Ok(newest)
+    }
+
+    /// Takes the pending wake-ups off the listener without blocking. The event
+    /// loop does this before it hands a wake to the node, so a WaitSet never spins
+    /// on a notification nobody consumed (research/iceoryx2.md §1.4).
+    pub fn clear_wakeups(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes; true if one came.
+    /// For tools and tests; nodes wait in the event loop instead.
+    pub fn wait_for_wakeup(&self, timeout: std::time::Duration) -> Result<bool, RuntimeError> {
+        let mut woke = false;
+        self.listener
+            .timed_wait(|_| woke = true, timeout)
+            .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+        Ok(woke)
+    }
+
+    /// Publishers and subscribers (this one included) now on the topic.
+    pub fn port_counts(&self) -> (usize, usize) {
+        let dynamic = self.service.dynamic_config();
+        (
+            dynamic.number_of_publishers(),
+            dynamic.number_of_subscribers(),
+        )
+    }
+
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+}

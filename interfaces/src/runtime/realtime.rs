@@ -1,0 +1,140 @@
+//! Real-time settings of a process: SCHED_FIFO priority, CPU affinity, locked
+//! memory (DESIGN §4). Asked for in a manifest, applied at start-up, and never
+//! fatal: on a developer's laptop without `CAP_SYS_NICE` the stack still runs,
+//! with a warning that says what was not applied.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSettings {
+    /// SCHED_FIFO priority 1..=99; `None` keeps the default scheduler.
+    pub priority: Option<u8>,
+    /// CPUs the process may run on; empty = all.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: no page faults in the loop.
+    #[serde(default)]
+    pub lock_memory: bool,
+}
+
+/// What [`apply`] managed to do; each `Err` is the OS error, already logged.
+#[derive(Debug, Default)]
+pub struct RealtimeReport {
+    pub priority: Option<Result<(), std::io::Error>>,
+    pub affinity: Option<Result<(), std::io::Error>>,
+    pub lock_memory: Option<Result<(), std::io::Error>>,
+}
+
+/// Applies `settings` to the calling process, warning (not failing) for each
+/// setting the OS refuses.
+pub fn apply(settings: &RealtimeSettings) -> RealtimeReport {
+    let mut report = RealtimeReport::default();
+    if let Some(priority) = settings.priority {
+        let result = set_fifo_priority(priority);
+        if let Err(e) = &result {
+            tracing::warn!("real-time priority {priority} (SCHED_FIFO) not applied: {e}");
+        }
+        report.priority = Some(result);
+    }
+    if !settings.cpus.is_empty() {
+        let result = set_affinity(&settings.cpus);
+        if let Err(e) = &result {
+            tracing::warn!("CPU affinity {:?} not applied: {e}", settings.cpus);
+        }
+        report.affinity = Some(result);
+    }
+    if settings.lock_memory {
+        // SAFETY: mlockall has no memory-safety preconditions.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        let result = if rc == 0 {
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
+        };
+        if let Err(e) = &result {
+            tracing::warn!("memory locking (mlockall) not applied: {e}");
+        }
+        report.lock_memory = Some(result);
+    }
+    report
+}
+
+fn set_fifo_priority(priority: u8) -> Result<(), std::io::Error> {
+    if !(1..=99).contains(&priority) {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "SCHED_FIFO priority must be 1..=99",
+        ));
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: `param` is a valid sched_param; pid 0 is the calling process.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+fn set_affinity(cpus: &[usize]) -> Result<(), std::io::Error> {
+    // SAFETY: an all-zero cpu_set_t is a valid empty set.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for &cpu in cpus {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("CPU {cpu} is out of range"),
+            ));
+        }
+        // SAFETY: cpu < CPU_SETSIZE, checked above.
+        unsafe { libc::CPU_SET(cpu, &mut set) };
+    }
+    // SAFETY: `set` is a valid cpu_set_t of the size we pass; pid 0 = self.
+    let rc = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nothing_asked_nothing_done() {
+        let report = apply(&RealtimeSettings::default());
+        assert!(report.priority.is_none() && report.affinity.is_none());
+        assert!(report.lock_memory.is_none());
+    }
+
+    #[test]
+    fn out_of_range_requests_are_refused_not_fatal() {
+        let report = apply(&RealtimeSettings {
+            priority: Some(0),
+            cpus: vec![usize::MAX],
+            lock_memory: false,
+        });
+        assert!(matches!(report.priority, Some(Err(_))));
+        assert!(matches!(report.affinity, Some(Err(_))));
+    }
+
+    #[test]
+    fn affinity_to_cpu_zero_is_allowed_for_anyone() {
+        // Every machine has CPU 0 and no privilege is needed to narrow affinity.
+        // Run in a thread so the test process itself keeps all CPUs.
+        let handle = std::thread::spawn(|| {
+            apply(&RealtimeSettings {
+                priority: None,
+                cpus: vec![0],
+                lock_memory: false,
+            })
+        });
+        let report = handle.join().unwrap();
+        assert!(matches!(report.affinity, Some(Ok(()))));
+    }
+}

@@ -1,0 +1,174 @@
+//! Typed topic names, defined once.
+//!
+//! Every topic is a publish-subscribe service plus an event service of the same
+//! name (DESIGN §2). A topic constant fixes three things together so that no two
+//! processes can disagree on them: the name, the message type, and the service
+//! limits every opener must request (iceoryx2 opens with "at least" semantics, so
+//! one set of numbers, used by everyone, is the only safe choice).
+//!
+//! Robot topics are written `{robot}/{name}`: the constant holds only `name`, and
+//! [`RobotTopic::of`] puts the robot in front.
+
+use std::fmt;
+use std::marker::PhantomData;
+
+/// Service limits of one topic. Sized for the stack's worst case: every consumer
+/// of a topic (nodes, recorder, bridge, `echelon echo`/`topics`) holds a
+/// subscriber, and a restarted process briefly holds a second port while its dead
+/// predecessor is cleaned up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a late subscriber receives on connection (0 = none).
+    pub history: usize,
+    /// Per-subscriber queue; the oldest sample is overwritten when it is full.
+    pub buffer: usize,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+}
+
+impl Qos {
+    /// Default limits: no history, a queue of 8, 4 publishers, 16 subscribers.
+    pub const DEFAULT: Qos = Qos {
+        history: 0,
+        buffer: 8,
+        max_publishers: 4,
+        max_subscribers: 16,
+        max_nodes: 32,
+    };
+
+    /// Same limits with `history` samples kept for late joiners.
+    pub const fn with_history(self, history: usize) -> Qos {
+        Qos { history, ..self }
+    }
+
+    /// Same limits with a per-subscriber queue of `buffer` samples.
+    pub const fn with_buffer(self, buffer: usize) -> Qos {
+        Qos { buffer, ..self }
+    }
+}
+
+/// A stack-wide topic such as `sim/clock`.
+pub struct Topic<T> {
+    name: &'static str,
+    qos: Qos,
+    _message: PhantomData<fn() -> T>,
+}
+
+impl<T> Topic<T> {
+    pub const fn new(name: &'static str) -> Self {
+        Topic {
+            name,
+            qos: Qos::DEFAULT,
+            _message: PhantomData,
+        }
+    }
+
+    pub const fn with_qos(self, qos: Qos) -> Self {
+        Topic { qos, ..self }
+    }
+
+    pub fn name(&self) -> TopicName<T> {
+        TopicName::with_qos(self.name.to_owned(), self.qos)
+    }
+}
+
+/// A per-robot topic such as `{robot}/scan`.
+pub struct RobotTopic<T> {
+    suffix: &'static str,
+    qos: Qos,
+    _message: PhantomData<fn() -> T>,
+}
+
+impl<T> RobotTopic<T> {
+    pub const fn new(suffix: &'static str) -> Self {
+        RobotTopic {
+            suffix,
+            qos: Qos::DEFAULT,
+            _message: PhantomData,
+        }
+    }
+
+    pub const fn with_qos(self, qos: Qos) -> Self {
+        RobotTopic { qos, ..self }
+    }
+
+    /// The topic of robot `robot`: `{robot}/{suffix}`.
+    pub fn of(&self, robot: &str) -> TopicName<T> {
+        TopicName::with_qos(format!("{robot}/{}", self.suffix), self.qos)
+    }
+
+    pub fn suffix(&self) -> &'static str {
+        self.suffix
+    }
+}
+
+/// A resolved topic: its full name, its message type and its limits.
+pub struct TopicName<T> {
+    name: String,
+    qos: Qos,
+    _message: PhantomData<fn() -> T>,
+}
+
+impl<T> TopicName<T> {
+    /// A topic whose name is only known at run time (for instance remapped in a
+    /// manifest), with default limits.
+    pub fn new(name: impl Into<String>) -> Self {
+        Self::with_qos(name.into(), Qos::DEFAULT)
+    }
+
+    pub fn with_qos(name: String, qos: Qos) -> Self {
+        TopicName {
+            name,
+            qos,
+            _message: PhantomData,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.name
+    }
+
+    pub fn qos(&self) -> Qos {
+        self.qos
+    }
+}
+
+impl<T> Clone for TopicName<T> {
+    fn clone(&self) -> Self {
+        Self::with_qos(self.name.clone(), self.qos)
+    }
+}
+
+impl<T> fmt::Debug for TopicName<T> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "TopicName({:?})", self.name)
+    }
+}
+
+impl<T> fmt::Display for TopicName<T> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Dummy;
+    const SCAN: RobotTopic<Dummy> = RobotTopic::new("scan");
+    const CLOCK: Topic<Dummy> = Topic::new("sim/clock").with_qos(Qos::DEFAULT.with_history(1));
+
+    #[test]
+    fn robot_topics_are_namespaced_by_robot() {
+        assert_eq!(SCAN.of("f1").as_str(), "f1/scan");
+        assert_eq!(SCAN.of("leader").as_str(), "leader/scan");
+    }
+
+    #[test]
+    fn qos_travels_with_the_name() {
+        assert_eq!(CLOCK.name().qos().history, 1);
+        assert_eq!(SCAN.of("f1").qos(), Qos::DEFAULT);
+    }
+}

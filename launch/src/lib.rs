@@ -1,0 +1,9 @@
+//! The `echelon` command as a library: manifests, the node registry, the
+//! supervisor, and the `node` runner. `main.rs` is only the argument parsing.
+
+pub mod bench;
+pub mod introspect;
+pub mod manifest;
+pub mod node;
+pub mod registry;
+pub mod supervisor;

@@ -1,0 +1,116 @@
+//! `echelon node KIND`: run one process of a stack, as the launcher does for
+//! every child, or by hand.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use interfaces::runtime::{Domain, LoopExit, Mode, RealtimeSettings, Runtime, RuntimeConfig};
+
+use crate::registry;
+
+#[derive(Debug, clap::Args)]
+pub struct NodeArgs {
+    /// The node kind (see `echelon node --list`).
+    #[arg(required_unless_present = "list")]
+    pub kind: Option<String>,
+    /// List the node kinds this binary can run, then exit.
+    #[arg(long)]
+    pub list: bool,
+    /// Process name, unique in the stack (default: the kind).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// The stack's domain [default: $ECHELON_DOMAIN, or "echelon"].
+    #[arg(long)]
+    pub domain: Option<String>,
+    /// Robot namespace of this process's topics.
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// realtime or lockstep.
+    #[arg(long, default_value = "realtime")]
+    pub mode: Mode,
+    /// Parameters as a TOML table, e.g. 'rate_hz = 20.0'.
+    #[arg(long, default_value = "")]
+    pub params: String,
+    /// Parameters from a TOML file (applied before --params and --set).
+    #[arg(long)]
+    pub params_file: Option<PathBuf>,
+    /// One parameter, KEY=VALUE (VALUE in TOML syntax, else a string).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// SCHED_FIFO priority 1..=99 (a warning, not a failure, if not permitted).
+    #[arg(long)]
+    pub rt_priority: Option<u8>,
+    /// Pin to this CPU (repeat for several).
+    #[arg(long = "cpu")]
+    pub cpus: Vec<usize>,
+    /// Lock all memory (mlockall).
+    #[arg(long)]
+    pub lock_memory: bool,
+}
+
+pub fn run(args: NodeArgs) -> Result<()> {
+    if args.list {
+        for kind in registry::KINDS {
+            println!("{:<20} {}", kind.name, kind.summary);
+        }
+        return Ok(());
+    }
+    let Some(kind_name) = args.kind.as_deref() else {
+        bail!("no node kind given (see `echelon node --list`)");
+    };
+    let name = args.name.clone().unwrap_or_else(|| kind_name.to_owned());
+    let _span = interfaces::runtime::logging::init(&name);
+    let Some(kind) = registry::find(kind_name) else {
+        let known: Vec<_> = registry::KINDS.iter().map(|k| k.name).collect();
+        bail!(
+            "unknown node kind {kind_name:?} (known: {})",
+            known.join(", ")
+        );
+    };
+    let params = load_params(&args)?;
+    let domain = match &args.domain {
+        Some(d) => Domain::new(d)?,
+        None => Domain::from_env()?,
+    };
+    let config = RuntimeConfig {
+        name: name.clone(),
+        domain,
+        mode: args.mode,
+        realtime: RealtimeSettings {
+            priority: args.rt_priority,
+            cpus: args.cpus.clone(),
+            lock_memory: args.lock_memory,
+        },
+    };
+    let rt = Runtime::start(config).with_context(|| format!("{name}: start"))?;
+    tracing::debug!("joined domain {} as {kind_name}", rt.domain());
+    let exit = (kind.run)(&rt, &params).with_context(|| format!("{name} failed"))?;
+    match exit {
+        LoopExit::Signal => tracing::info!("stopped by signal"),
+        LoopExit::Stopped | LoopExit::Shutdown => tracing::info!("finished"),
+    }
+    Ok(())
+}
+
+fn load_params(args: &NodeArgs) -> Result<toml::Table> {
+    let mut params = toml::Table::new();
+    if let Some(path) = &args.params_file {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+        params = toml::from_str(&text).with_context(|| format!("parse {}", path.display()))?;
+    }
+    let inline: toml::Table =
+        toml::from_str(&args.params).context("--params is not a TOML table")?;
+    params.extend(inline);
+    for set in &args.sets {
+        let Some((key, value)) = set.split_once('=') else {
+            bail!("--set {set:?}: expected KEY=VALUE");
+        };
+        let value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+        params.insert(key.trim().to_owned(), value);
+    }
+    Ok(params)
+}

@@ -1,0 +1,92 @@
+//! The node kinds this `echelon` binary can run, by the name a manifest gives in
+//! `kind = "…"`. Every process of a stack is this one binary started as
+//! `echelon node KIND`, so all of them are built against the same iceoryx2 and
+//! the same message layouts, by construction.
+
+use anyhow::Context;
+use interfaces::runtime::{LoopExit, Runtime};
+use serde::de::DeserializeOwned;
+
+use crate::manifest::{KindSpec, ParamsDeserializer};
+
+/// A node's parameters: deserialized with unknown keys rejected, then checked
+/// for values that cannot run.
+pub trait NodeParams: DeserializeOwned {
+    fn validate(&self) -> Result<(), String>;
+}
+
+impl NodeParams for demo::TickerParams {
+    fn validate(&self) -> Result<(), String> {
+        demo::TickerParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+impl NodeParams for demo::RelayParams {
+    fn validate(&self) -> Result<(), String> {
+        demo::RelayParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+/// One kind of node: how to check its parameters and how to run it.
+pub struct NodeKind {
+    pub name: &'static str,
+    pub summary: &'static str,
+    /// Deserializes and validates the `params` table without running anything
+    /// (errors keep the span of the offending key, for the manifest's message).
+    pub check_params: fn(ParamsDeserializer<'_>) -> Result<(), toml::de::Error>,
+    pub run: fn(&Runtime, &toml::Table) -> anyhow::Result<LoopExit>,
+}
+
+pub const KINDS: &[NodeKind] = &[
+    NodeKind {
+        name: "ticker",
+        summary: "demo: publishes a stamp at a fixed rate",
+        check_params: check::<demo::TickerParams>,
+        run: |rt, t| {
+            let params: demo::TickerParams = parse(t)?;
+            Ok(demo::node::run_ticker(rt, &params)?)
+        },
+    },
+    NodeKind {
+        name: "relay",
+        summary: "demo: forwards stamps, adding its pid to their path",
+        check_params: check::<demo::RelayParams>,
+        run: |rt, t| {
+            let params: demo::RelayParams = parse(t)?;
+            Ok(demo::node::run_relay(rt, &params)?)
+        },
+    },
+];
+
+pub fn find(name: &str) -> Option<&'static NodeKind> {
+    KINDS.iter().find(|k| k.name == name)
+}
+
+/// The registry as the manifest loader sees it.
+pub fn kind_specs() -> Vec<KindSpec> {
+    KINDS
+        .iter()
+        .map(|k| KindSpec {
+            name: k.name,
+            check_params: k.check_params,
+        })
+        .collect()
+}
+
+/// Parameters of a process started by hand or by the launcher.
+fn parse<T: NodeParams>(table: &toml::Table) -> anyhow::Result<T> {
+    let params: T = toml::Value::Table(table.clone())
+        .try_into()
+        .context("invalid parameters")?;
+    params
+        .validate()
+        .map_err(|e| anyhow::anyhow!("invalid parameters: {e}"))?;
+    Ok(params)
+}
+
+fn check<T: NodeParams>(params: ParamsDeserializer<'_>) -> Result<(), toml::de::Error> {
+    let params = T::deserialize(params)?;
+    params
+        .validate()
+        .map_err(<toml::de::Error as serde::de::Error>::custom)
+}

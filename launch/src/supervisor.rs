@@ -1,0 +1,474 @@
+//! The supervisor behind `echelon launch` (DESIGN §5).
+//!
+//! Every process of the manifest runs as a child of its own (`echelon node
+//! KIND …`, in its own process group so a terminal's Ctrl-C reaches only us),
+//! started in dependency order and waited on until it reports ready. Their logs
+//! are merged, each line prefixed with the process name. A child that fails is
+//! restarted by its policy with back-off. The stack ends on Ctrl-C / SIGTERM, at
+//! the end of its duration, or when an `ends_stack` process finishes; then the
+//! children are stopped in reverse order (SIGINT, a grace period, SIGKILL),
+//! every one is reaped, and the domain's shared memory is removed.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use interfaces::runtime::Domain;
+use interfaces::runtime::readiness::READY_FD_ENV;
+
+use crate::manifest::{Manifest, Process, RestartPolicy};
+
+/// The file descriptor number on which a child finds its readiness pipe.
+const READY_FD: i32 = 3;
+
+/// How the stack ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    /// Ctrl-C or SIGTERM.
+    Interrupted,
+    /// The manifest's duration elapsed.
+    DurationElapsed,
+    /// A process with `ends_stack = true` exited successfully.
+    Finished(String),
+    /// A required process failed for good (or never became ready).
+    Failed(String),
+}
+
+impl Outcome {
+    pub fn is_success(&self) -> bool {
+        !matches!(self, Outcome::Failed(_))
+    }
+}
+
+pub struct LaunchOptions {
+    /// The `echelon` binary that runs each node.
+    pub exe: PathBuf,
+    pub domain: Domain,
+    /// How long a stopped child may take before SIGKILL.
+    pub grace: Duration,
+}
+
+/// What happens to the supervisor, in arrival order.
+enum Event {
+    Signal(i32),
+    /// A child's stdout or stderr closed (it is exiting; reap it soon).
+    OutputClosed,
+}
+
+struct Running {
+    spec: Process,
+    child: Child,
+    /// Restarts so far.
+    restarts: u32,
+}
+
+struct Pending {
+    spec: Process,
+    restarts: u32,
+    at: Instant,
+}
+
+pub fn launch(manifest: &Manifest, options: &LaunchOptions) -> Result<Outcome> {
+    let (events_tx, events) = mpsc::channel();
+    let signals = forward_signals(events_tx.clone())?;
+    let mut stack = Stack {
+        options,
+        running: Vec::new(),
+        pending: Vec::new(),
+        events_tx,
+    };
+    let outcome = stack.run(manifest, &events);
+    stack.stop_all();
+    signals.close();
+    match options.domain.remove_resources() {
+        Ok(n) => tracing::debug!(
+            "removed {n} shared-memory resource(s) of domain {}",
+            options.domain
+        ),
+        Err(e) => tracing::warn!(
+            "could not remove the resources of domain {}: {e}",
+            options.domain
+        ),
+    }
+    outcome
+}
+
+struct Stack<'a> {
+    options: &'a LaunchOptions,
+    running: Vec<Running>,
+    pending: Vec<Pending>,
+    events_tx: Sender<Event>,
+}
+
+impl Stack<'_> {
+    fn run(&mut self, manifest: &Manifest, events: &Receiver<Event>) -> Result<Outcome> {
+        for spec in &manifest.processes {
+            if let Some(signal) = pending_signal(events) {
+                tracing::info!("signal {signal} during start-up: stopping");
+                return Ok(Outcome::Interrupted);
+            }
+            match self.start(spec.clone(), 0) {
+                Ok(()) => {}
+                Err(e) if spec.required => {
+                    return Ok(Outcome::Failed(format!("{}: {e:#}", spec.name)));
+                }
+                Err(e) => tracing::warn!("optional process {} did not start: {e:#}", spec.name),
+            }
+        }
+        tracing::info!(
+            "stack {:?} up: {} process(es) in domain {}",
+            manifest.name,
+            self.running.len(),
+            self.options.domain
+        );
+        let end = manifest.duration.map(|d| Instant::now() + d);
+        loop {
+            if let Some(outcome) = self.reap()? {
+                return Ok(outcome);
+            }
+            if let Some(outcome) = self.restart_due()? {
+                return Ok(outcome);
+            }
+            if end.is_some_and(|end| Instant::now() >= end) {
+                return Ok(Outcome::DurationElapsed);
+            }
+            // Sleep until the next thing that can happen: a signal, a child's
+            // output closing, a restart, the end of the duration. SIGCHLD is
+            // not forwarded, so a child that exits without closing its output
+            // (it never does: the OS closes it) is still reaped within 200 ms.
+            let next = [end, self.pending.iter().map(|p| p.at).min()]
+                .into_iter()
+                .flatten()
+                .min()
+                .map(|t| t.saturating_duration_since(Instant::now()))
+                .unwrap_or(Duration::MAX)
+                .min(Duration::from_millis(200));
+            match events.recv_timeout(next) {
+                Ok(Event::Signal(signal)) => {
+                    tracing::info!("received signal {signal}: stopping the stack");
+                    return Ok(Outcome::Interrupted);
+                }
+                Ok(Event::OutputClosed) | Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return Ok(Outcome::Interrupted),
+            }
+        }
+    }
+
+    /// Spawns `spec` and waits until it reports ready.
+    fn start(&mut self, spec: Process, restarts: u32) -> Result<()> {
+        let (ready_read, ready_write) = cloexec_pipe().context("create the readiness pipe")?;
+        let mut command = self.command(&spec);
+        let ready_fd = ready_write.as_raw_fd();
+        // SAFETY: between fork and exec we only call async-signal-safe functions
+        // (dup2, fcntl, prctl, getppid) on descriptors we own.
+        unsafe {
+            command.pre_exec(move || {
+                if ready_fd == READY_FD {
+                    let flags = libc::fcntl(READY_FD, libc::F_GETFD);
+                    libc::fcntl(READY_FD, libc::F_SETFD, flags & !libc::FD_CLOEXEC);
+                } else if libc::dup2(ready_fd, READY_FD) < 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // If the supervisor dies, its children must not drive on.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                if libc::getppid() == 1 {
+                    return Err(std::io::Error::other("launcher exited during spawn"));
+                }
+                Ok(())
+            });
+        }
+        let mut child = command
+            .spawn()
+            .with_context(|| format!("spawn {}", self.options.exe.display()))?;
+        drop(ready_write);
+        self.forward_output(&spec.name, &mut child);
+        let pid = child.id();
+        tracing::debug!("started {} (pid {pid})", spec.name);
+        match wait_ready(ready_read, spec.ready_timeout, &mut child) {
+            Ok(()) => {
+                tracing::info!("{} ready (pid {pid})", spec.name);
+                self.running.push(Running {
+                    spec,
+                    child,
+                    restarts,
+                });
+                Ok(())
+            }
+            Err(e) => {
+                stop_child(&spec.name, &mut child, self.options.grace);
+                Err(e)
+            }
+        }
+    }
+
+    fn command(&self, spec: &Process) -> Command {
+        let mut command = Command::new(&self.options.exe);
+        command
+            .arg("node")
+            .arg(&spec.kind)
+            .arg("--name")
+            .arg(&spec.name)
+            .arg("--domain")
+            .arg(self.options.domain.name())
+            .arg("--params")
+            .arg(toml::to_string(&spec.params).unwrap_or_default());
+        if let Some(robot) = &spec.robot {
+            command.arg("--robot").arg(robot);
+        }
+        if let Some(rt) = &spec.realtime {
+            if let Some(priority) = rt.priority {
+                command.arg("--rt-priority").arg(priority.to_string());
+            }
+            for cpu in &rt.cpus {
+                command.arg("--cpu").arg(cpu.to_string());
+            }
+            if rt.lock_memory {
+                command.arg("--lock-memory");
+            }
+        }
+        command
+            .env(READY_FD_ENV, READY_FD.to_string())
+            .env(interfaces::runtime::DOMAIN_ENV, self.options.domain.name())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0);
+        command
+    }
+
+    /// Copies the child's stdout and stderr to ours, line by line, with its name
+    /// in front.
+    fn forward_output(&self, name: &str, child: &mut Child) {
+        let streams: [Option<Box<dyn Read + Send>>; 2] = [
+            child
+                .stdout
+                .take()
+                .map(|s| Box::new(s) as Box<dyn Read + Send>),
+            child
+                .stderr
+                .take()
+                .map(|s| Box::new(s) as Box<dyn Read + Send>),
+        ];
+        for stream in streams.into_iter().flatten() {
+            let prefix = format!("[{name}] ");
+            let closed = self.events_tx.clone();
+            std::thread::spawn(move || {
+                let reader = BufReader::new(stream);
+                for line in reader.split(b'\n').map_while(Result::ok) {
+                    let mut err = std::io::stderr().lock();
+                    let _ = err.write_all(prefix.as_bytes());
+                    let _ = err.write_all(&line);
+                    let _ = err.write_all(b"\n");
+                }
+                let _ = closed.send(Event::OutputClosed);
+            });
+        }
+    }
+
+    /// Reaps children that exited and decides what follows.
+    fn reap(&mut self) -> Result<Option<Outcome>> {
+        let mut index = 0;
+        while index < self.running.len() {
+            let status = self.running[index].child.try_wait()?;
+            let Some(status) = status else {
+                index += 1;
+                continue;
+            };
+            let Running { spec, restarts, .. } = self.running.remove(index);
+            if status.success() {
+                tracing::info!("{} finished", spec.name);
+                if spec.ends_stack {
+                    return Ok(Some(Outcome::Finished(spec.name)));
+                }
+                continue;
+            }
+            let what = describe(status);
+            match spec.restart {
+                RestartPolicy::OnFailure {
+                    max_restarts,
+                    backoff,
+                    max_backoff,
+                } if restarts < max_restarts => {
+                    let delay = backoff
+                        .saturating_mul(1u32 << restarts.min(16))
+                        .min(max_backoff);
+                    tracing::warn!(
+                        "{} {what}; restart {} of {max_restarts} in {} ms",
+                        spec.name,
+                        restarts + 1,
+                        delay.as_millis()
+                    );
+                    self.pending.push(Pending {
+                        spec,
+                        restarts: restarts + 1,
+                        at: Instant::now() + delay,
+                    });
+                }
+                _ if spec.required => {
+                    tracing::error!("required process {} {what}", spec.name);
+                    return Ok(Some(Outcome::Failed(format!("{} {what}", spec.name))));
+                }
+                _ => tracing::warn!("optional process {} {what}", spec.name),
+            }
+        }
+        Ok(None)
+    }
+
+    fn restart_due(&mut self) -> Result<Option<Outcome>> {
+        let now = Instant::now();
+        while let Some(i) = self.pending.iter().position(|p| p.at <= now) {
+            let Pending { spec, restarts, .. } = self.pending.remove(i);
+            let name = spec.name.clone();
+            let required = spec.required;
+            let policy_left = match spec.restart {
+                RestartPolicy::OnFailure { max_restarts, .. } => restarts < max_restarts,
+                RestartPolicy::Never => false,
+            };
+            if let Err(e) = self.start(spec.clone(), restarts) {
+                if policy_left {
+                    tracing::warn!("restart of {name} failed: {e:#}; trying again");
+                    self.pending.push(Pending {
+                        spec,
+                        restarts: restarts + 1,
+                        at: Instant::now() + Duration::from_millis(200),
+                    });
+                } else if required {
+                    return Ok(Some(Outcome::Failed(format!("{name}: {e:#}"))));
+                } else {
+                    tracing::warn!("optional process {name} could not be restarted: {e:#}");
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// Stops every child, in reverse start order.
+    fn stop_all(&mut self) {
+        self.pending.clear();
+        while let Some(mut running) = self.running.pop() {
+            stop_child(&running.spec.name, &mut running.child, self.options.grace);
+        }
+    }
+}
+
+/// SIGINT, up to `grace` for it to exit, then SIGKILL; always reaps.
+fn stop_child(name: &str, child: &mut Child, grace: Duration) {
+    if let Ok(Some(_)) = child.try_wait() {
+        return;
+    }
+    let pid = child.id() as libc::pid_t;
+    // SAFETY: plain kill(2) on our own, not yet reaped, child.
+    unsafe { libc::kill(pid, libc::SIGINT) };
+    let deadline = Instant::now() + grace;
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => {
+                tracing::debug!("{name} stopped: {}", describe(status));
+                return;
+            }
+            Ok(None) if Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            _ => break,
+        }
+    }
+    tracing::warn!(
+        "{name} ignored SIGINT for {} ms: killing it",
+        grace.as_millis()
+    );
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+/// Waits for the child's "ready" line, its exit, or the timeout.
+fn wait_ready(pipe: OwnedFd, timeout: Duration, child: &mut Child) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    let mut file = std::fs::File::from(pipe);
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            anyhow::bail!("not ready after {:.1} s", timeout.as_secs_f64());
+        }
+        let mut poll = libc::pollfd {
+            fd: file.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = left.as_millis().min(i32::MAX as u128) as i32;
+        // SAFETY: one valid pollfd for the duration of the call.
+        let rc = unsafe { libc::poll(&mut poll, 1, ms) };
+        if rc < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(e).context("wait for readiness");
+        }
+        if rc == 0 {
+            continue;
+        }
+        let mut buf = [0u8; 16];
+        let n = file.read(&mut buf).context("read the readiness pipe")?;
+        if n > 0 {
+            return Ok(());
+        }
+        // EOF without a line: the child closed the pipe, i.e. it exited.
+        let status = child.wait().context("reap a child that was not ready")?;
+        anyhow::bail!("{} before it was ready", describe(status));
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exited with code {code}"),
+        (None, Some(signal)) => format!("was killed by signal {signal}"),
+        _ => "ended".to_owned(),
+    }
+}
+
+fn cloexec_pipe() -> std::io::Result<(OwnedFd, OwnedFd)> {
+    let mut fds = [0 as libc::c_int; 2];
+    // SAFETY: `fds` has room for the two descriptors pipe2 writes.
+    if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: pipe2 succeeded, so both are fresh descriptors we own.
+    Ok(unsafe { (OwnedFd::from_raw_fd(fds[0]), OwnedFd::from_raw_fd(fds[1])) })
+}
+
+fn pending_signal(events: &Receiver<Event>) -> Option<i32> {
+    while let Ok(event) = events.try_recv() {
+        if let Event::Signal(s) = event {
+            return Some(s);
+        }
+    }
+    None
+}
+
+/// A thread that turns SIGINT/SIGTERM into events.
+struct SignalForwarder(signal_hook::iterator::Handle);
+
+impl SignalForwarder {
+    fn close(self) {
+        self.0.close();
+    }
+}
+
+fn forward_signals(tx: Sender<Event>) -> Result<SignalForwarder> {
+    let mut signals = signal_hook::iterator::Signals::new([libc::SIGINT, libc::SIGTERM])
+        .context("install the signal handlers")?;
+    let handle = signals.handle();
+    std::thread::spawn(move || {
+        for signal in signals.forever() {
+            if tx.send(Event::Signal(signal)).is_err() {
+                break;
+            }
+        }
+    });
+    Ok(SignalForwarder(handle))
+}

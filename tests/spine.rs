@@ -1,0 +1,347 @@
+//! The spine, proven on the demo nodes: supervision (restart after SIGKILL,
+//! SIGKILL after an ignored SIGINT), isolation of stacks, refusal of bad
+//! manifests, and an allocation-free steady-state loop.
+
+use std::process::Command;
+use std::time::Duration;
+
+use demo::{RelayParams, Stamp};
+use interfaces::runtime::{Domain, Runtime};
+use interfaces::topic::TopicName;
+
+use crate::support::{self, LaunchedStack, pid_alive, unique_domain, wait_until};
+
+const TIMEOUT: Duration = Duration::from_secs(20);
+
+/// ticker → relay_a → relay_b, every process restarted on failure.
+fn chain_manifest(name: &str, label: u32, extra: &str) -> std::path::PathBuf {
+    support::write_manifest(
+        name,
+        &format!(
+            r#"
+name = "{name}"
+[process.ticker]
+kind = "ticker"
+restart = {{ policy = "on-failure", max_restarts = 5, backoff_ms = 50 }}
+[process.ticker.params]
+rate_hz = 100.0
+output = "demo/ticks"
+label = {label}
+{extra}
+[process.relay_a]
+kind = "relay"
+after = ["ticker"]
+restart = {{ policy = "on-failure", max_restarts = 5, backoff_ms = 50 }}
+params = {{ input = "demo/ticks", output = "demo/hop1" }}
+
+[process.relay_b]
+kind = "relay"
+after = ["relay_a"]
+restart = {{ policy = "on-failure", max_restarts = 5, backoff_ms = 50 }}
+params = {{ input = "demo/hop1", output = "demo/out" }}
+"#
+        ),
+    )
+}
+
+/// Waits for a stamp on `topic` that satisfies `pred`; returns it.
+fn wait_for_stamp(
+    rt: &Runtime,
+    sub: &interfaces::runtime::Subscription<Stamp>,
+    mut pred: impl FnMut(&Stamp) -> bool,
+) -> Option<Stamp> {
+    let _ = rt;
+    let mut found = None;
+    wait_until(TIMEOUT, || {
+        let _ = sub.wait_for_wakeup(Duration::from_millis(50));
+        sub.for_each(|s| {
+            if found.is_none() && pred(s) {
+                found = Some(*s);
+            }
+        })
+        .unwrap();
+        found.is_some()
+    });
+    found
+}
+
+fn sigkill(pid: u32) {
+    assert!(pid > 0);
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+}
+
+#[test]
+fn a_child_killed_with_sigkill_is_restarted_and_data_flows_again() {
+    let domain = unique_domain("restart");
+    let manifest = chain_manifest("restart", 7, "");
+    let _stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let rt = support::test_runtime(&domain, "probe");
+    let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+
+    let first = wait_for_stamp(&rt, &out, |s| s.hops == 2).expect("no stamp through the chain");
+    let [ticker, relay_a, relay_b, ..] = first.path_pids;
+    assert!(pid_alive(ticker) && pid_alive(relay_a) && pid_alive(relay_b));
+
+    // Kill the middle of the chain: a new relay_a must carry stamps again, and
+    // the rest of the stack must not have been touched.
+    sigkill(relay_a);
+    let after_relay = wait_for_stamp(&rt, &out, |s| s.path_pids[1] != relay_a)
+        .expect("relay_a was not restarted, or data did not flow again");
+    assert_eq!(
+        after_relay.path_pids[0], ticker,
+        "the ticker was restarted too"
+    );
+    assert_eq!(
+        after_relay.path_pids[2], relay_b,
+        "relay_b was restarted too"
+    );
+    assert!(!pid_alive(relay_a));
+
+    // Kill the source, a publisher: its stale port must not stop its restart.
+    sigkill(ticker);
+    let after_ticker = wait_for_stamp(&rt, &out, |s| s.path_pids[0] != ticker)
+        .expect("the ticker was not restarted, or data did not flow again");
+    assert_eq!(after_ticker.label, 7);
+    assert_eq!(after_ticker.path_pids[2], relay_b);
+}
+
+#[test]
+fn a_child_that_ignores_sigint_is_killed_after_the_grace_period() {
+    let domain = unique_domain("stubborn");
+    let manifest = chain_manifest("stubborn", 1, "ignore_sigint = true");
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &["--grace-ms", "200"]);
+    let rt = support::test_runtime(&domain, "probe");
+    let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+    let first = wait_for_stamp(&rt, &out, |s| s.hops == 2).expect("stack did not come up");
+    let ticker = first.path_pids[0];
+    drop(out);
+    drop(rt);
+
+    stack.interrupt();
+    let status = stack
+        .wait_exit(TIMEOUT)
+        .expect("the launcher hung on a child that ignores SIGINT");
+    assert!(status.success(), "launcher failed: {:?}", stack.log);
+    assert!(
+        !pid_alive(ticker),
+        "the stubborn ticker survived the launcher"
+    );
+    assert!(
+        stack
+            .log
+            .iter()
+            .any(|l| l.contains("ticker ignored SIGINT")),
+        "no escalation was logged: {:?}",
+        stack.log
+    );
+}
+
+#[test]
+fn two_stacks_launched_at_once_never_see_each_other() {
+    // No --domain: each launch must pick a fresh one by itself.
+    let manifest = chain_manifest("twins", 0, "");
+    let launch = |label: u32| {
+        let mut command = Command::new(support::echelon());
+        command
+            .arg("launch")
+            .arg(&manifest)
+            .arg("--set")
+            .arg(format!("process.ticker.params.label={label}"));
+        LaunchedStack::spawn(command)
+    };
+    let mut stacks = [launch(1), launch(2)];
+    let mut domains = Vec::new();
+    for stack in &mut stacks {
+        let mut domain = None;
+        assert!(wait_until(TIMEOUT, || {
+            domain = stack
+                .drain_log()
+                .iter()
+                .find_map(|l| l.split("in domain ").nth(1).map(str::to_owned));
+            domain.is_some()
+        }));
+        domains.push(Domain::new(domain.unwrap().trim()).unwrap());
+    }
+    assert_ne!(domains[0], domains[1]);
+
+    for (i, domain) in domains.iter().enumerate() {
+        let rt = support::test_runtime(domain, "probe");
+        let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+        let mut labels = std::collections::BTreeSet::new();
+        let mut seen = 0;
+        wait_until(TIMEOUT, || {
+            let _ = out.wait_for_wakeup(Duration::from_millis(50));
+            seen += out
+                .for_each(|s| {
+                    labels.insert(s.label);
+                })
+                .unwrap();
+            seen >= 20
+        });
+        assert!(seen >= 20, "stack {i} delivered only {seen} stamps");
+        assert_eq!(labels.into_iter().collect::<Vec<_>>(), vec![i as u32 + 1]);
+    }
+}
+
+#[test]
+fn the_demo_manifest_runs_to_the_end_of_its_duration_and_exits_zero() {
+    let domain = unique_domain("demo");
+    let manifest = support::repo().join("launch/demo.toml");
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &["--set", "duration_s=1.0"]);
+    let rt = support::test_runtime(&domain, "probe");
+    let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+    assert!(wait_for_stamp(&rt, &out, |s| s.hops == 2).is_some());
+    let status = stack
+        .wait_exit(TIMEOUT)
+        .expect("the stack did not end by itself");
+    assert!(status.success(), "{:?}", stack.log);
+    assert!(
+        stack.log.iter().any(|l| l.contains("DurationElapsed")),
+        "{:?}",
+        stack.log
+    );
+}
+
+/// Every `invalid-*.toml` fixture starts with `# expect: FILE:LINE KEY KIND`; both `check`
+/// and `launch` must name the file, that line and that key, exit 2, and start
+/// nothing (the stack's domain stays empty).
+#[test]
+fn bad_manifests_are_rejected_naming_file_line_and_key() {
+    let dir = support::fixture("manifests");
+    let mut fixtures: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("invalid-") && n.ends_with(".toml"))
+        })
+        .collect();
+    fixtures.sort();
+    assert!(
+        fixtures.len() >= 6,
+        "expected the invalid-* fixtures in {dir:?}"
+    );
+    for path in fixtures {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let expect = text
+            .lines()
+            .next()
+            .unwrap()
+            .trim_start_matches("# expect:")
+            .trim()
+            .to_owned();
+        let (file, line, key) = parse_expectation(&expect, &path);
+        for sub in ["check", "launch"] {
+            let domain = unique_domain("bad");
+            let mut command = Command::new(support::echelon());
+            command.arg(sub).arg(&path);
+            if sub == "launch" {
+                command.arg("--domain").arg(domain.name());
+            }
+            let output = command.output().unwrap();
+            let stderr = String::from_utf8_lossy(&output.stderr);
+            assert_eq!(output.status.code(), Some(2), "{sub} {path:?}: {stderr}");
+            let located = format!("{file}:{line}:");
+            assert!(
+                stderr.contains(&located),
+                "{sub} {path:?}: wanted {located:?} in {stderr:?}"
+            );
+            assert!(
+                stderr.contains(&key),
+                "{sub} {path:?}: wanted key {key:?} in {stderr:?}"
+            );
+            assert_eq!(
+                count_services(&domain),
+                0,
+                "{sub} {path:?} started something"
+            );
+        }
+    }
+}
+
+/// `# expect: [FILE:]LINE KEY KIND`: FILE defaults to the fixture itself.
+fn parse_expectation(expect: &str, path: &std::path::Path) -> (String, String, String) {
+    let mut words = expect.split_whitespace();
+    let location = words.next().unwrap_or_default();
+    let key = words.next().unwrap_or_default().to_owned();
+    let (file, line) = match location.rsplit_once(':') {
+        Some((file, line)) => (file.to_owned(), line.to_owned()),
+        None => (
+            path.file_name().unwrap().to_string_lossy().into_owned(),
+            location.to_owned(),
+        ),
+    };
+    (file, line, key)
+}
+
+fn count_services(domain: &Domain) -> usize {
+    use iceoryx2::prelude::*;
+    let config = domain.iceoryx_config().unwrap();
+    let mut n = 0;
+    ipc::Service::list(&config, |_| {
+        n += 1;
+        CallbackProgression::Continue
+    })
+    .unwrap();
+    n
+}
+
+/// The relay's whole loop (wake in ppoll, drain the listener, receive, stamp,
+/// publish, notify) runs in a thread whose allocations are counted. After
+/// warm-up, 2000 cycles may allocate exactly once each, and only for the one
+/// allocation iceoryx2 0.10 itself makes per sent sample: `loan_uninit` →
+/// `SampleMutUninit::new` → `ChunkMutSharedState::new` → `Rc::new` (a small,
+/// fixed-size block that glibc serves from its thread cache; see the README's
+/// notes). Anything echelon's runtime or the node adds shows up as more.
+#[test]
+fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
+    let domain = unique_domain("alloc");
+    let (tx, rx) = std::sync::mpsc::channel();
+    let relay_domain = domain.clone();
+    let relay = std::thread::spawn(move || {
+        let rt = support::test_runtime(&relay_domain, "relay");
+        tx.send(rt.shutdown_handle()).unwrap();
+        crate::support::alloc::count_this_thread();
+        let params = RelayParams {
+            input: "alloc/in".into(),
+            output: "alloc/out".into(),
+            deadline_ms: 10_000,
+        };
+        demo::node::run_relay(&rt, &params).unwrap()
+    });
+    let shutdown = rx.recv().unwrap();
+    let rt = support::test_runtime(&domain, "driver");
+    let mut input = rt.publish(&TopicName::<Stamp>::new("alloc/in")).unwrap();
+    let output = rt.subscribe(&TopicName::<Stamp>::new("alloc/out")).unwrap();
+
+    let mut cycle = |seq: u64| {
+        input.publish(&Stamp::originate(0, 1, seq, seq)).unwrap();
+        let mut got = false;
+        assert!(
+            wait_until(TIMEOUT, || {
+                let _ = output.wait_for_wakeup(Duration::from_millis(20));
+                output.for_each(|s| got |= s.origin_seq == seq).unwrap();
+                got
+            }),
+            "relay did not forward stamp {seq}"
+        );
+    };
+    for seq in 0..200 {
+        cycle(seq);
+    }
+    let before = crate::support::alloc::counted();
+    for seq in 200..2200 {
+        cycle(seq);
+    }
+    let after = crate::support::alloc::counted();
+    shutdown.request();
+    relay.join().unwrap();
+    let published = 2000;
+    assert_eq!(
+        after - before,
+        published,
+        "the relay allocated {} times in {published} cycles (expected one per sent sample)",
+        after - before
+    );
+}

@@ -1,0 +1,158 @@
+//! Shared test machinery: launching stacks, unique domains, waiting on
+//! conditions with deadlines (never sleeping for a fixed time).
+
+pub mod alloc;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use interfaces::runtime::{Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig};
+
+/// The `echelon` binary under test.
+pub fn echelon() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_echelon"))
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    root.canonicalize().unwrap_or(root)
+}
+
+pub fn fixture(rel: &str) -> PathBuf {
+    repo().join("tests/fixtures").join(rel)
+}
+
+/// A domain no other test (or stack) uses.
+pub fn unique_domain(tag: &str) -> Domain {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap()
+}
+
+/// A runtime for the test process itself, joined to `domain`.
+pub fn test_runtime(domain: &Domain, name: &str) -> Runtime {
+    Runtime::start(RuntimeConfig {
+        name: name.to_owned(),
+        domain: domain.clone(),
+        mode: Mode::Realtime,
+        realtime: RealtimeSettings::default(),
+    })
+    .unwrap()
+}
+
+/// Polls `condition` until it holds or `timeout` passes; the poll period is
+/// short, and the timeout is only a failure bound, never a waited-for time.
+pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if condition() {
+            return true;
+        }
+        if Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// A launched stack; stopped (SIGINT, then SIGKILL) when dropped.
+pub struct LaunchedStack {
+    pub child: Child,
+    stderr: mpsc::Receiver<String>,
+    pub log: Vec<String>,
+}
+
+impl LaunchedStack {
+    /// `echelon launch MANIFEST --domain <domain> ARGS…`.
+    pub fn launch(manifest: &Path, domain: &Domain, args: &[&str]) -> LaunchedStack {
+        let mut command = Command::new(echelon());
+        command
+            .arg("launch")
+            .arg(manifest)
+            .arg("--domain")
+            .arg(domain.name())
+            .args(args);
+        Self::spawn(command)
+    }
+
+    pub fn spawn(mut command: Command) -> LaunchedStack {
+        let mut child = command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, stderr) = mpsc::channel();
+        let pipe = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        LaunchedStack {
+            child,
+            stderr,
+            log: Vec::new(),
+        }
+    }
+
+    /// Collects the launcher's log lines that arrived so far.
+    pub fn drain_log(&mut self) -> &[String] {
+        while let Ok(line) = self.stderr.try_recv() {
+            self.log.push(line);
+        }
+        &self.log
+    }
+
+    /// Waits for the launcher to exit, up to `timeout`.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let mut status = None;
+        wait_until(timeout, || {
+            status = self.child.try_wait().unwrap();
+            status.is_some()
+        });
+        self.drain_log();
+        status
+    }
+
+    pub fn interrupt(&self) {
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
+    }
+}
+
+impl Drop for LaunchedStack {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            self.interrupt();
+            if self.wait_exit(Duration::from_secs(10)).is_none() {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+            }
+        }
+    }
+}
+
+/// True while a process with this pid exists (and is not a zombie of ours).
+pub fn pid_alive(pid: u32) -> bool {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    !status.is_empty()
+        && !status
+            .lines()
+            .any(|l| l.starts_with("State:") && l.contains('Z'))
+}
+
+/// Writes `text` to a fresh manifest file for one test and returns its path.
+pub fn write_manifest(name: &str, text: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("echelon-tests-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
