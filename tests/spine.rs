@@ -298,7 +298,7 @@ fn count_services(domain: &Domain) -> usize {
 fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
     let domain = unique_domain("alloc");
     let (tx, rx) = std::sync::mpsc::channel();
-    let relay_domain = domain.clone();
+    let relay_domain: Domain = (*domain).clone();
     let relay = std::thread::spawn(move || {
         let rt = support::test_runtime(&relay_domain, "relay");
         tx.send(rt.shutdown_handle()).unwrap();
@@ -344,4 +344,163 @@ fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
         "the relay allocated {} times in {published} cycles (expected one per sent sample)",
         after - before
     );
+}
+
+#[test]
+fn a_required_process_that_keeps_failing_fails_the_stack_after_its_restarts() {
+    let domain = unique_domain("fail");
+    let manifest = support::write_manifest(
+        "fail",
+        r#"
+name = "fail"
+[process.ticker]
+kind = "ticker"
+restart = { policy = "on-failure", max_restarts = 2, backoff_ms = 20 }
+params = { rate_hz = 200.0, output = "fail/ticks", fail_after_stamps = 40 }
+"#,
+    );
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let rt = support::test_runtime(&domain, "probe");
+    let ticks = rt
+        .subscribe(&TopicName::<Stamp>::new("fail/ticks"))
+        .unwrap();
+    let mut pids = std::collections::BTreeSet::new();
+    let mut status = None;
+    wait_until(TIMEOUT, || {
+        let _ = ticks.wait_for_wakeup(Duration::from_millis(20));
+        ticks
+            .for_each(|s| {
+                pids.insert(s.path_pids[0]);
+            })
+            .unwrap();
+        status = stack.child.try_wait().unwrap();
+        status.is_some()
+    });
+    let status = status.expect("the launcher did not give up on a failing process");
+    stack.drain_log();
+    assert_eq!(status.code(), Some(1), "{:?}", stack.log);
+    // One start and two restarts; the subscriber may miss the very first run.
+    assert!(pids.len() >= 2, "saw stamps from {pids:?} only");
+    assert!(
+        stack.log.iter().any(|l| l.contains("restart 2 of 2")),
+        "{:?}",
+        stack.log
+    );
+}
+
+#[test]
+fn a_process_that_never_becomes_ready_fails_the_stack_and_its_dependants_never_start() {
+    let domain = unique_domain("unready");
+    let manifest = support::write_manifest(
+        "unready",
+        r#"
+name = "unready"
+[process.ticker]
+kind = "ticker"
+ready_timeout_s = 0.5
+params = { rate_hz = 50.0, output = "unready/ticks", never_ready = true }
+[process.relay]
+kind = "relay"
+after = ["ticker"]
+params = { input = "unready/ticks", output = "unready/out" }
+"#,
+    );
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let status = stack.wait_exit(TIMEOUT).expect("the launcher hung");
+    assert_eq!(status.code(), Some(1), "{:?}", stack.log);
+    assert!(
+        stack
+            .log
+            .iter()
+            .any(|l| l.contains("not ready after 0.5 s")),
+        "{:?}",
+        stack.log
+    );
+    assert!(
+        !stack.log.iter().any(|l| l.contains("[relay]")),
+        "relay started: {:?}",
+        stack.log
+    );
+    assert_eq!(
+        count_services(&domain),
+        0,
+        "the failed stack left services behind"
+    );
+}
+
+#[test]
+fn topics_and_echo_show_a_running_stack() {
+    let domain = unique_domain("intro");
+    let manifest = chain_manifest("intro", 3, "");
+    let _stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let rt = support::test_runtime(&domain, "probe");
+    let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+    assert!(wait_for_stamp(&rt, &out, |s| s.hops == 2).is_some());
+
+    let echo = Command::new(support::echelon())
+        .args([
+            "echo",
+            "demo/out",
+            "--json",
+            "-n",
+            "3",
+            "--domain",
+            domain.name(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        echo.status.success(),
+        "{}",
+        String::from_utf8_lossy(&echo.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&echo.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for line in &lines {
+        assert_eq!(line["hops"], 2);
+        assert_eq!(line["label"], 3);
+        assert_eq!(line["header"]["source"], "relay_b");
+    }
+
+    let topics = Command::new(support::echelon())
+        .args(["topics", "--window-ms", "300", "--domain", domain.name()])
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&topics.stdout);
+    assert!(
+        topics.status.success(),
+        "{}",
+        String::from_utf8_lossy(&topics.stderr)
+    );
+    for topic in ["demo/ticks", "demo/hop1", "demo/out"] {
+        let row = table
+            .lines()
+            .find(|l| l.starts_with(topic))
+            .unwrap_or_else(|| panic!("{topic} missing from:\n{table}"));
+        let cols: Vec<&str> = row.split_whitespace().collect();
+        assert_eq!(cols[1], "echelon/demo/Stamp/v1", "{row}");
+        assert_eq!(cols[2], "1", "one publisher: {row}");
+        let rate: f64 = cols[4].parse().unwrap();
+        assert!(
+            rate > 10.0,
+            "the 100 Hz ticker measured at {rate} Hz: {row}"
+        );
+    }
+
+    let missing = Command::new(support::echelon())
+        .args([
+            "echo",
+            "demo/nope",
+            "--wait-ms",
+            "200",
+            "--domain",
+            domain.name(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("no topic \"demo/nope\""));
 }

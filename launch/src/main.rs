@@ -82,7 +82,19 @@ fn main() -> ExitCode {
             if let Some(seed) = seed {
                 sets.push(format!("seed={seed}"));
             }
-            let manifest = match manifest::load(&file, &sets, &registry::kind_specs()) {
+            // First with the path as given, so errors name the file as the
+            // user wrote it.
+            if let Err(e) = manifest::load(&file, &sets, &registry::kind_specs()) {
+                eprintln!("echelon: {e}");
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+            // Children get the resolved manifest as a file elsewhere: resolve
+            // its paths against an absolute root first.
+            let manifest = match std::path::absolute(&file)
+                .map_err(|e| e.to_string())
+                .and_then(|abs| {
+                    manifest::load(&abs, &sets, &registry::kind_specs()).map_err(|e| e.to_string())
+                }) {
                 Ok(m) => m,
                 Err(e) => {
                     eprintln!("echelon: {e}");
@@ -127,12 +139,20 @@ fn launch(manifest: &manifest::Manifest, domain: Option<String>, grace_ms: u64) 
     };
     // Said on stderr, first, so that tools (and tests) can find the stack.
     eprintln!("echelon: stack {:?} in domain {}", manifest.name, domain);
+    let run_dir = std::env::temp_dir().join(format!("echelon-{domain}"));
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
+    let manifest_file = run_dir.join("manifest.toml");
+    std::fs::write(&manifest_file, manifest.to_toml_string())
+        .with_context(|| format!("write {}", manifest_file.display()))?;
     let options = supervisor::LaunchOptions {
         exe: std::env::current_exe().context("locate the echelon binary")?,
+        manifest_file,
         domain,
         grace: std::time::Duration::from_millis(grace_ms),
     };
-    let outcome = supervisor::launch(manifest, &options)?;
+    let outcome = supervisor::launch(manifest, &options);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    let outcome = outcome?;
     match outcome {
         supervisor::Outcome::Failed(why) => anyhow::bail!("stack failed: {why}"),
         other => {

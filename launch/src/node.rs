@@ -25,9 +25,9 @@ pub struct NodeArgs {
     /// Robot namespace of this process's topics.
     #[arg(long)]
     pub robot: Option<String>,
-    /// realtime or lockstep.
-    #[arg(long, default_value = "realtime")]
-    pub mode: Mode,
+    /// realtime or lockstep [default: the manifest's, else realtime].
+    #[arg(long = "mode")]
+    pub mode_given: Option<Mode>,
     /// Parameters as a TOML table, e.g. 'rate_hz = 20.0'.
     #[arg(long, default_value = "")]
     pub params: String,
@@ -46,6 +46,10 @@ pub struct NodeArgs {
     /// Lock all memory (mlockall).
     #[arg(long)]
     pub lock_memory: bool,
+    /// The stack's manifest (the launcher passes the resolved one): gives the
+    /// node the robots, world, seed, duration and mode of the stack.
+    #[arg(long)]
+    pub manifest: Option<PathBuf>,
 }
 
 pub fn run(args: NodeArgs) -> Result<()> {
@@ -68,6 +72,20 @@ pub fn run(args: NodeArgs) -> Result<()> {
         );
     };
     let params = load_params(&args)?;
+    let manifest = match &args.manifest {
+        Some(path) => Some(
+            crate::manifest::load(path, &[], &registry::kind_specs())
+                .map_err(|e| anyhow::anyhow!("{e}"))?,
+        ),
+        None => None,
+    };
+    let mode = match &manifest {
+        Some(m) if args.mode_given.is_none() => match m.mode {
+            crate::manifest::Mode::Realtime => Mode::Realtime,
+            crate::manifest::Mode::Lockstep => Mode::Lockstep,
+        },
+        _ => args.mode_given.unwrap_or_default(),
+    };
     let domain = match &args.domain {
         Some(d) => Domain::new(d)?,
         None => Domain::from_env()?,
@@ -75,7 +93,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
     let config = RuntimeConfig {
         name: name.clone(),
         domain,
-        mode: args.mode,
+        mode,
         realtime: RealtimeSettings {
             priority: args.rt_priority,
             cpus: args.cpus.clone(),
@@ -84,7 +102,12 @@ pub fn run(args: NodeArgs) -> Result<()> {
     };
     let rt = Runtime::start(config).with_context(|| format!("{name}: start"))?;
     tracing::debug!("joined domain {} as {kind_name}", rt.domain());
-    let exit = (kind.run)(&rt, &params).with_context(|| format!("{name} failed"))?;
+    let context = registry::NodeContext {
+        params,
+        robot: args.robot.clone(),
+        manifest,
+    };
+    let exit = (kind.run)(&rt, &context).with_context(|| format!("{name} failed"))?;
     match exit {
         LoopExit::Signal => tracing::info!("stopped by signal"),
         LoopExit::Stopped | LoopExit::Shutdown => tracing::info!("finished"),

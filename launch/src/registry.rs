@@ -34,7 +34,19 @@ pub struct NodeKind {
     /// Deserializes and validates the `params` table without running anything
     /// (errors keep the span of the offending key, for the manifest's message).
     pub check_params: fn(ParamsDeserializer<'_>) -> Result<(), toml::de::Error>,
-    pub run: fn(&Runtime, &toml::Table) -> anyhow::Result<LoopExit>,
+    pub run: fn(&Runtime, &NodeContext) -> anyhow::Result<LoopExit>,
+}
+
+/// What a node is started with, besides its runtime.
+#[derive(Debug, Clone, Default)]
+pub struct NodeContext {
+    /// The process's `params` table.
+    pub params: toml::Table,
+    /// The robot namespace of the process, if it has one.
+    pub robot: Option<String>,
+    /// The whole (resolved) stack, for nodes that need more than their own
+    /// parameters: the simulator (robots, world, seed, duration), the recorder.
+    pub manifest: Option<crate::manifest::Manifest>,
 }
 
 pub const KINDS: &[NodeKind] = &[
@@ -42,8 +54,8 @@ pub const KINDS: &[NodeKind] = &[
         name: "ticker",
         summary: "demo: publishes a stamp at a fixed rate",
         check_params: check::<demo::TickerParams>,
-        run: |rt, t| {
-            let params: demo::TickerParams = parse(t)?;
+        run: |rt, cx| {
+            let params: demo::TickerParams = parse(&cx.params)?;
             Ok(demo::node::run_ticker(rt, &params)?)
         },
     },
@@ -51,8 +63,8 @@ pub const KINDS: &[NodeKind] = &[
         name: "relay",
         summary: "demo: forwards stamps, adding its pid to their path",
         check_params: check::<demo::RelayParams>,
-        run: |rt, t| {
-            let params: demo::RelayParams = parse(t)?;
+        run: |rt, cx| {
+            let params: demo::RelayParams = parse(&cx.params)?;
             Ok(demo::node::run_relay(rt, &params)?)
         },
     },

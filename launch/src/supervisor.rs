@@ -48,6 +48,8 @@ impl Outcome {
 pub struct LaunchOptions {
     /// The `echelon` binary that runs each node.
     pub exe: PathBuf,
+    /// The resolved manifest every child is given (`--manifest`).
+    pub manifest_file: PathBuf,
     pub domain: Domain,
     /// How long a stopped child may take before SIGKILL.
     pub grace: Duration,
@@ -126,7 +128,12 @@ impl Stack<'_> {
             self.running.len(),
             self.options.domain
         );
-        let end = manifest.duration.map(|d| Instant::now() + d);
+        // `duration_s` is stack time: the wall clock in real time; in lockstep
+        // the simulator counts it and ends the stack (`ends_stack`).
+        let end = match manifest.mode {
+            crate::manifest::Mode::Realtime => manifest.duration.map(|d| Instant::now() + d),
+            crate::manifest::Mode::Lockstep => None,
+        };
         loop {
             if let Some(outcome) = self.reap()? {
                 return Ok(outcome);
@@ -215,6 +222,8 @@ impl Stack<'_> {
             .arg(&spec.name)
             .arg("--domain")
             .arg(self.options.domain.name())
+            .arg("--manifest")
+            .arg(&self.options.manifest_file)
             .arg("--params")
             .arg(toml::to_string(&spec.params).unwrap_or_default());
         if let Some(robot) = &spec.robot {

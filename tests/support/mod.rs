@@ -27,11 +27,27 @@ pub fn fixture(rel: &str) -> PathBuf {
     repo().join("tests/fixtures").join(rel)
 }
 
-/// A domain no other test (or stack) uses.
-pub fn unique_domain(tag: &str) -> Domain {
+/// A domain no other test (or stack) uses; its shared memory is removed when
+/// the guard drops (declare it first in a test, so it drops last).
+pub fn unique_domain(tag: &str) -> TestDomain {
     static NEXT: AtomicU32 = AtomicU32::new(0);
     let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap()
+    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
+}
+
+pub struct TestDomain(Domain);
+
+impl std::ops::Deref for TestDomain {
+    type Target = Domain;
+    fn deref(&self) -> &Domain {
+        &self.0
+    }
+}
+
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        let _ = self.0.remove_resources();
+    }
 }
 
 /// A runtime for the test process itself, joined to `domain`.

@@ -90,6 +90,14 @@ pub struct TickerParams {
     /// escalation to SIGKILL can be exercised.
     #[serde(default)]
     pub ignore_sigint: bool,
+    /// Fault injection: fail (exit non-zero) after this many stamps, so restart
+    /// policies can be exercised.
+    #[serde(default)]
+    pub fail_after_stamps: Option<u64>,
+    /// Fault injection: never report ready, so the launcher's ready timeout can
+    /// be exercised.
+    #[serde(default)]
+    pub never_ready: bool,
 }
 
 fn default_ticker_output() -> String {
@@ -114,6 +122,8 @@ fn default_deadline_ms() -> u64 {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ParamsError {
+    #[error("fault injected: failing after {0} stamps (fail_after_stamps)")]
+    InjectedFailure(u64),
     #[error("rate_hz must be in (0, 10000], got {0}")]
     Rate(f64),
     #[error("input and output must differ (both {0:?})")]

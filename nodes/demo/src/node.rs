@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use interfaces::runtime::{Flow, LoopExit, LoopSpec, Runtime, RuntimeError, Wake};
+use interfaces::runtime::{Flow, LoopError, LoopExit, LoopSpec, Runtime, RuntimeError, Wake};
 use interfaces::topic::TopicName;
 
 use crate::{ParamsError, RelayParams, Stamp, TickerParams};
@@ -22,18 +22,26 @@ pub fn run_ticker(rt: &Runtime, params: &TickerParams) -> Result<LoopExit, DemoE
     let mut output = rt.publish(&TopicName::<Stamp>::new(params.output.as_str()))?;
     let period = Duration::from_secs_f64(1.0 / params.rate_hz);
     let pid = std::process::id();
-    rt.ready();
+    if !params.never_ready {
+        rt.ready();
+    }
     tracing::info!("ticking at {} Hz on {}", params.rate_hz, output.topic());
     let exit = loop {
         let exit = rt
             .run_loop(LoopSpec::new().interval(period), |wake| {
                 if wake == Wake::Interval {
                     let seq = output.next_seq();
+                    if params.fail_after_stamps.is_some_and(|n| seq >= n) {
+                        return Err(DemoError::Params(ParamsError::InjectedFailure(seq)));
+                    }
                     output.publish(&Stamp::originate(params.label, pid, seq, rt.now_ns()))?;
                 }
-                Ok::<_, RuntimeError>(Flow::Continue)
+                Ok::<_, DemoError>(Flow::Continue)
             })
-            .map_err(loop_error)?;
+            .map_err(|e| match e {
+                LoopError::Runtime(e) => DemoError::Runtime(e),
+                LoopError::Node(e) => e,
+            })?;
         if exit == LoopExit::Signal && params.ignore_sigint {
             tracing::warn!("ignoring the signal (ignore_sigint = true)");
             continue;
@@ -86,10 +94,8 @@ pub fn run_relay(rt: &Runtime, params: &RelayParams) -> Result<LoopExit, DemoErr
     Ok(exit)
 }
 
-fn loop_error(e: interfaces::runtime::LoopError<RuntimeError>) -> DemoError {
+fn loop_error(e: LoopError<RuntimeError>) -> DemoError {
     match e {
-        interfaces::runtime::LoopError::Runtime(e) | interfaces::runtime::LoopError::Node(e) => {
-            DemoError::Runtime(e)
-        }
+        LoopError::Runtime(e) | LoopError::Node(e) => DemoError::Runtime(e),
     }
 }
