@@ -1,0 +1,5 @@
+//! The simulator: every robot of a stack, its laser, its camera's leader
+//! detections and its odometry, in one process, publishing exactly the topics
+//! the hardware drivers publish (DESIGN §6).
+
+pub mod spec;
