@@ -9,6 +9,7 @@
 
 mod support;
 
+mod sim;
 mod spine;
 
 #[global_allocator]

@@ -6,6 +6,7 @@ pub mod geometry;
 pub mod msg;
 pub mod robot_model;
 pub mod runtime;
+pub mod seed;
 pub mod topic;
 
 /// Re-exported so that crates defining messages can `#[derive(ZeroCopySend)]` without

@@ -172,3 +172,38 @@ mod tests {
         assert_eq!(SCAN.of("f1").qos(), Qos::DEFAULT);
     }
 }
+
+/// The stack's topics, named once (DESIGN §2).
+pub mod names {
+    use super::{Qos, RobotTopic, Topic};
+    use crate::msg::{
+        BaseCommand, BaseState, ControlStatus, FormationReference, GroundTruth, LaserScan,
+        LeaderDetection, LeaderTrack, LocalisationPose, Reference, RelativePoseEstimate, Tick,
+    };
+
+    /// `{r}/scan`: the laser, in the laser's frame (hokuyo driver, sim).
+    pub const SCAN: RobotTopic<LaserScan> = RobotTopic::new("scan");
+    /// `{r}/leader_detection`: one per camera frame, empty ones included (zed, sim).
+    pub const LEADER_DETECTION: RobotTopic<LeaderDetection> = RobotTopic::new("leader_detection");
+    /// `{r}/base`: wheel speeds, odometry, status (pioneer driver, sim).
+    pub const BASE: RobotTopic<BaseState> = RobotTopic::new("base");
+    /// `{r}/cmd`: the velocity command for the base (controller).
+    pub const CMD: RobotTopic<BaseCommand> = RobotTopic::new("cmd");
+    /// `{r}/pose`: global localisation (AMCL on a robot, truth + noise in sim).
+    pub const POSE: RobotTopic<LocalisationPose> = RobotTopic::new("pose");
+    /// `{r}/leader_estimate`: the particle filter's leader pose (estimator).
+    pub const LEADER_ESTIMATE: RobotTopic<RelativePoseEstimate> =
+        RobotTopic::new("leader_estimate");
+    /// `{r}/leader_track`: the leader's recent poses in the follower frame.
+    pub const LEADER_TRACK: RobotTopic<LeaderTrack> = RobotTopic::new("leader_track");
+    /// `{r}/reference`: the follower's reference (reference generator).
+    pub const REFERENCE: RobotTopic<Reference> = RobotTopic::new("reference");
+    /// `{r}/control_status`: strategy, region, G, W (controller).
+    pub const CONTROL_STATUS: RobotTopic<ControlStatus> = RobotTopic::new("control_status");
+    /// `sim/clock`: the control tick (simulator in sim; clock node on a robot).
+    pub const CLOCK: Topic<Tick> = Topic::new("sim/clock").with_qos(Qos::DEFAULT.with_buffer(16));
+    /// `sim/truth`: ground truth, for the recorder and the report only.
+    pub const TRUTH: Topic<GroundTruth> = Topic::new("sim/truth");
+    /// `fleet/reference`: the virtual leader of chapter 3.
+    pub const FLEET_REFERENCE: Topic<FormationReference> = Topic::new("fleet/reference");
+}

@@ -113,6 +113,15 @@ pub enum BenchKind {
         #[arg(long)]
         json: bool,
     },
+    /// Real-time factor of the simulator (3 robots, lasers, chapter 5 world) and
+    /// the laser's cost per scan against the number of obstacles.
+    Sim {
+        /// Stack seconds to simulate.
+        #[arg(long, default_value_t = 160.0)]
+        seconds: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// (internal) the echoing peer of `bench ipc`.
     #[command(hide = true)]
     Peer {
@@ -168,6 +177,7 @@ struct IpcRow {
 pub fn run(args: BenchArgs) -> Result<()> {
     match args.which {
         BenchKind::Ipc { samples, json } => ipc(samples, json),
+        BenchKind::Sim { seconds, json } => crate::bench_sim::run(seconds, json),
         BenchKind::Peer {
             transport,
             size,

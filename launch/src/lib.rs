@@ -2,8 +2,10 @@
 //! supervisor, and the `node` runner. `main.rs` is only the argument parsing.
 
 pub mod bench;
+pub mod bench_sim;
 pub mod introspect;
 pub mod manifest;
 pub mod node;
 pub mod registry;
+pub mod scenario;
 pub mod supervisor;

@@ -84,9 +84,17 @@ fn main() -> ExitCode {
             }
             // First with the path as given, so errors name the file as the
             // user wrote it.
-            if let Err(e) = manifest::load(&file, &sets, &registry::kind_specs()) {
-                eprintln!("echelon: {e}");
-                return ExitCode::from(EXIT_BAD_INPUT);
+            match manifest::load(&file, &sets, &registry::kind_specs()) {
+                Ok(m) => {
+                    if let Err(e) = registry::check_stack(&m) {
+                        eprintln!("echelon: {}: {e:#}", file.display());
+                        return ExitCode::from(EXIT_BAD_INPUT);
+                    }
+                }
+                Err(e) => {
+                    eprintln!("echelon: {e}");
+                    return ExitCode::from(EXIT_BAD_INPUT);
+                }
             }
             // Children get the resolved manifest as a file elsewhere: resolve
             // its paths against an absolute root first.
@@ -106,6 +114,10 @@ fn main() -> ExitCode {
         Command::Check { file, sets } => {
             match manifest::load(&file, &sets, &registry::kind_specs()) {
                 Ok(m) => {
+                    if let Err(e) = registry::check_stack(&m) {
+                        eprintln!("echelon: {}: {e:#}", file.display());
+                        return ExitCode::from(EXIT_BAD_INPUT);
+                    }
                     println!(
                         "{}: ok: stack {:?}, {} process(es) in start order: {}",
                         file.display(),

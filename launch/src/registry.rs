@@ -7,7 +7,7 @@ use anyhow::Context;
 use interfaces::runtime::{LoopExit, Runtime};
 use serde::de::DeserializeOwned;
 
-use crate::manifest::{KindSpec, ParamsDeserializer};
+use crate::manifest::{KindSpec, Manifest, ParamsDeserializer, Process};
 
 /// A node's parameters: deserialized with unknown keys rejected, then checked
 /// for values that cannot run.
@@ -18,6 +18,12 @@ pub trait NodeParams: DeserializeOwned {
 impl NodeParams for demo::TickerParams {
     fn validate(&self) -> Result<(), String> {
         demo::TickerParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+impl NodeParams for sim::params::SimParams {
+    fn validate(&self) -> Result<(), String> {
+        sim::params::SimParams::validate(self).map_err(|e| e.to_string())
     }
 }
 
@@ -35,6 +41,10 @@ pub struct NodeKind {
     /// (errors keep the span of the offending key, for the manifest's message).
     pub check_params: fn(ParamsDeserializer<'_>) -> Result<(), toml::de::Error>,
     pub run: fn(&Runtime, &NodeContext) -> anyhow::Result<LoopExit>,
+    /// Checks what this process needs of the whole stack (files it reads,
+    /// robots it names), for `echelon check` and before `launch` starts
+    /// anything. `None`: nothing beyond its parameters.
+    pub check_stack: Option<fn(&Manifest, &Process) -> anyhow::Result<()>>,
 }
 
 /// What a node is started with, besides its runtime.
@@ -58,6 +68,7 @@ pub const KINDS: &[NodeKind] = &[
             let params: demo::TickerParams = parse(&cx.params)?;
             Ok(demo::node::run_ticker(rt, &params)?)
         },
+        check_stack: None,
     },
     NodeKind {
         name: "relay",
@@ -67,8 +78,37 @@ pub const KINDS: &[NodeKind] = &[
             let params: demo::RelayParams = parse(&cx.params)?;
             Ok(demo::node::run_relay(rt, &params)?)
         },
+        check_stack: None,
+    },
+    NodeKind {
+        name: "sim",
+        summary: "the simulator: every robot's laser, camera, base and localisation, and the clock",
+        check_params: check::<sim::params::SimParams>,
+        run: |rt, cx| {
+            let manifest = cx
+                .manifest
+                .as_ref()
+                .context("the simulator needs the stack's manifest (--manifest)")?;
+            let params: sim::params::SimParams = parse(&cx.params)?;
+            let simulation = crate::scenario::simulation(manifest, params)?;
+            Ok(sim::node::run(rt, simulation, manifest.duration)?)
+        },
+        check_stack: Some(|manifest, process| {
+            let params: sim::params::SimParams = parse(&process.params)?;
+            crate::scenario::simulation(manifest, params).map(|_| ())
+        }),
     },
 ];
+
+/// Runs every process's stack check; the first failure, named by process.
+pub fn check_stack(manifest: &Manifest) -> anyhow::Result<()> {
+    for process in &manifest.processes {
+        if let Some(check) = find(&process.kind).and_then(|k| k.check_stack) {
+            check(manifest, process).with_context(|| format!("process {}", process.name))?;
+        }
+    }
+    Ok(())
+}
 
 pub fn find(name: &str) -> Option<&'static NodeKind> {
     KINDS.iter().find(|k| k.name == name)

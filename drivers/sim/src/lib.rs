@@ -2,4 +2,10 @@
 //! detections and its odometry, in one process, publishing exactly the topics
 //! the hardware drivers publish (DESIGN §6).
 
+pub mod node;
+pub mod params;
+pub mod robot;
+pub mod scene;
+pub mod simulation;
 pub mod spec;
+pub mod world;

@@ -1,0 +1,226 @@
+//! The `sim` node: publishes every robot's driver topics and the clock, and
+//! takes their commands, in lockstep or in real time (DESIGN §3).
+//!
+//! Lockstep, per step k: publish the sensor data of step k (scan, leader
+//! detection, base state, localisation of every robot), the ground truth, then
+//! the tick of step k; wait until every controlled robot's command stamped with
+//! step k's time has arrived, or the command deadline (wall clock) passes — then
+//! the missing robots are stopped for that step and the miss is logged; apply,
+//! and go on. The run never hangs on a dead controller, and with every command
+//! on time the same seed gives the same bytes.
+//!
+//! Real time: step on the wall clock with the newest command of each robot; a
+//! command older than the deadline is stale and the robot stops.
+
+use std::time::{Duration, Instant};
+
+use interfaces::msg::{BaseCommand, GroundTruth, LaserScan};
+use interfaces::robot_model::BodyVelocity;
+use interfaces::runtime::{
+    Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, Runtime, RuntimeError, Subscription,
+    Wake, monotonic_ns,
+};
+use interfaces::topic::names;
+
+use crate::simulation::Simulation;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimNodeError {
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+}
+
+struct RobotPorts {
+    scan: Option<Publication<LaserScan>>,
+    detection: Option<Publication<interfaces::msg::LeaderDetection>>,
+    base: Publication<interfaces::msg::BaseState>,
+    pose: Publication<interfaces::msg::LocalisationPose>,
+    controlled: bool,
+}
+
+/// How long the step loop sleeps between looks at the command deadline.
+const DEADLINE_CHECK: Duration = Duration::from_millis(5);
+
+/// Runs the simulation until `duration` of stack time (or a signal).
+pub fn run(
+    rt: &Runtime,
+    mut sim: Simulation,
+    duration: Option<Duration>,
+) -> Result<LoopExit, SimNodeError> {
+    let mut robots = Vec::with_capacity(sim.robot_count());
+    let mut cmds: Vec<Subscription<BaseCommand>> = Vec::with_capacity(sim.robot_count());
+    for i in 0..sim.robot_count() {
+        let name = sim.robot_name(i).to_owned();
+        let model = sim.model(i);
+        let controlled = sim
+            .params()
+            .controlled
+            .as_ref()
+            .is_none_or(|list| list.contains(&name));
+        robots.push(RobotPorts {
+            scan: match model.laser {
+                Some(_) => Some(rt.publish(&names::SCAN.of(&name))?),
+                None => None,
+            },
+            detection: match model.camera {
+                Some(_) => Some(rt.publish(&names::LEADER_DETECTION.of(&name))?),
+                None => None,
+            },
+            base: rt.publish(&names::BASE.of(&name))?,
+            pose: rt.publish(&names::POSE.of(&name))?,
+            controlled,
+        });
+        cmds.push(rt.subscribe(&names::CMD.of(&name))?);
+    }
+    let mut truth_port = rt.publish(&names::TRUTH.name())?;
+    let mut clock_port = rt.publish(&names::CLOCK.name())?;
+    let mut scan = LaserScan::empty();
+    let mut truth = GroundTruth::empty();
+    let deadline = Duration::from_millis(sim.params().command_deadline_ms);
+    let end_ns = duration.map(|d| d.as_nanos() as u64);
+    rt.ready();
+
+    let mut publish_step =
+        |sim: &mut Simulation, robots: &mut [RobotPorts]| -> Result<(), RuntimeError> {
+            for (i, ports) in robots.iter_mut().enumerate() {
+                if let Some(port) = ports.scan.as_mut()
+                    && sim.scan(i, &mut scan)
+                {
+                    port.publish(&scan)?;
+                }
+                if let Some(port) = ports.detection.as_mut()
+                    && let Some(detection) = sim.detection(i)
+                {
+                    port.publish(&detection)?;
+                }
+                ports.base.publish(&sim.base_state(i))?;
+                let pose = sim.localisation(i);
+                ports.pose.publish(&pose)?;
+            }
+            sim.ground_truth(&mut truth);
+            truth_port.publish(&truth)?;
+            clock_port.publish(&sim.tick())?;
+            Ok(())
+        };
+    let done =
+        |sim: &Simulation| end_ns.is_some_and(|end| sim.elapsed_s() * 1e9 >= end as f64 - 0.5);
+
+    let mut spec = LoopSpec::new();
+    for cmd in &cmds {
+        spec = spec.input(cmd.listener());
+    }
+    let exit = match rt.mode() {
+        Mode::Lockstep => {
+            wait_for_controllers(&sim, &robots, &cmds);
+            publish_step(&mut sim, &mut robots)?;
+            let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
+            let mut received = vec![false; robots.len()];
+            let mut waiting_since = Instant::now();
+            rt.run_loop(spec.interval(DEADLINE_CHECK), |wake| {
+                if let Wake::Input(i) = wake {
+                    let now = sim.time_ns();
+                    cmds[i].for_each(|cmd| {
+                        if cmd.header.stamp_ns == now {
+                            commands[i] = Some(cmd.velocity());
+                            received[i] = true;
+                        }
+                    })?;
+                }
+                let all = robots.iter().zip(&received).all(|(r, got)| !r.controlled || *got);
+                if !all && waiting_since.elapsed() < deadline {
+                    return Ok(Flow::Continue);
+                }
+                for (i, ports) in robots.iter().enumerate() {
+                    if ports.controlled && !received[i] {
+                        tracing::warn!(
+                            "step {} (t = {:.3} s): no command from {} within {} ms: stopping it for this step",
+                            sim.step(),
+                            sim.elapsed_s(),
+                            sim.robot_name(i),
+                            deadline.as_millis()
+                        );
+                    }
+                }
+                sim.advance(&commands);
+                if done(&sim) {
+                    return Ok(Flow::Stop);
+                }
+                commands.iter_mut().for_each(|c| *c = None);
+                received.iter_mut().for_each(|r| *r = false);
+                publish_step(&mut sim, &mut robots)?;
+                waiting_since = Instant::now();
+                Ok::<_, RuntimeError>(Flow::Continue)
+            })
+        }
+        Mode::Realtime => {
+            sim.set_epoch_ns(monotonic_ns());
+            publish_step(&mut sim, &mut robots)?;
+            let mut latest: Vec<Option<BaseCommand>> = vec![None; robots.len()];
+            let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
+            let period = Duration::from_nanos(sim.step_ns());
+            let deadline_ns = deadline.as_nanos() as u64;
+            rt.run_loop(spec.interval(period), |wake| match wake {
+                Wake::Input(i) => {
+                    if let Some(cmd) = cmds[i].latest()? {
+                        latest[i] = Some(cmd);
+                    }
+                    Ok(Flow::Continue)
+                }
+                Wake::Interval => {
+                    let now = monotonic_ns();
+                    for (command, latest) in commands.iter_mut().zip(&latest) {
+                        *command = latest
+                            .filter(|c| now.saturating_sub(c.header.stamp_ns) <= deadline_ns)
+                            .map(|c| c.velocity());
+                    }
+                    sim.advance(&commands);
+                    if done(&sim) {
+                        return Ok(Flow::Stop);
+                    }
+                    publish_step(&mut sim, &mut robots)?;
+                    Ok(Flow::Continue)
+                }
+                Wake::DeadlineMissed(_) => Ok(Flow::Continue),
+            })
+        }
+    };
+    let exit = exit.map_err(|e| match e {
+        LoopError::Runtime(e) | LoopError::Node(e) => SimNodeError::Runtime(e),
+    })?;
+    tracing::info!("simulated {:.2} s in {} steps", sim.elapsed_s(), sim.step());
+    Ok(exit)
+}
+
+/// Lockstep start: wait (up to `start_timeout_s`) until every controlled
+/// robot's command topic has a publisher, so that step 0 is not a miss. The
+/// launcher starts controllers after the simulator is ready, and a controller
+/// opens its inputs before its command output, so its inputs are connected
+/// too when its publisher appears.
+fn wait_for_controllers(
+    sim: &Simulation,
+    robots: &[RobotPorts],
+    cmds: &[Subscription<BaseCommand>],
+) {
+    let timeout = Duration::from_secs_f64(sim.params().start_timeout_s);
+    let start = Instant::now();
+    loop {
+        let missing: Vec<&str> = robots
+            .iter()
+            .enumerate()
+            .filter(|(i, r)| r.controlled && cmds[*i].port_counts().0 == 0)
+            .map(|(i, _)| sim.robot_name(i))
+            .collect();
+        if missing.is_empty() {
+            return;
+        }
+        if start.elapsed() >= timeout {
+            tracing::warn!(
+                "no controller for {} after {:.1} s: starting anyway (they will be stopped)",
+                missing.join(", "),
+                timeout.as_secs_f64()
+            );
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}

@@ -1,0 +1,38 @@
+//! From a manifest to a simulation: the world file, each robot's URDF, start
+//! pose and leader, the seed. Shared by the `sim` node and by `echelon check`,
+//! so a bad URDF, world or start pose is refused before anything starts.
+
+use anyhow::{Context, Result};
+use interfaces::geometry::Pose2;
+use sim::simulation::{RobotSetup, Simulation};
+
+use crate::manifest::Manifest;
+
+/// The simulation a manifest describes. Robots are in name order (the
+/// manifest's `[robots]` table is ordered), which is also their order in
+/// `sim/truth`.
+pub fn simulation(manifest: &Manifest, params: sim::params::SimParams) -> Result<Simulation> {
+    let world = match &manifest.world {
+        Some(path) => sim::world::load_world(path)?,
+        None => sim::world::World {
+            name: "empty".to_owned(),
+            bounds: None,
+            obstacles: Vec::new(),
+        },
+    };
+    let mut robots = Vec::with_capacity(manifest.robots.len());
+    for (name, robot) in &manifest.robots {
+        let urdf = robot
+            .urdf
+            .as_ref()
+            .with_context(|| format!("robot {name}: the simulator needs its `urdf`"))?;
+        let model = sim::robot::load_robot(urdf)?;
+        robots.push(RobotSetup {
+            name: name.clone(),
+            model,
+            start: Pose2::new(robot.start.x_m, robot.start.y_m, robot.start.theta_rad()),
+            leader: robot.leader.clone(),
+        });
+    }
+    Simulation::new(&world, robots, params, manifest.seed).map_err(Into::into)
+}
