@@ -20,18 +20,24 @@ use std::marker::PhantomData;
 pub struct Qos {
     /// Samples a late subscriber receives on connection (0 = none).
     pub history: usize,
-    /// Per-subscriber queue; the oldest sample is overwritten when it is full.
+    /// Per-subscriber queue of an ordinary consumer; the oldest sample is
+    /// overwritten when it is full.
     pub buffer: usize,
+    /// The longest queue any subscriber may ask for (the recorder and the
+    /// bridge, which must not lose samples while they write or send).
+    pub max_buffer: usize,
     pub max_publishers: usize,
     pub max_subscribers: usize,
     pub max_nodes: usize,
 }
 
 impl Qos {
-    /// Default limits: no history, a queue of 8, 4 publishers, 16 subscribers.
+    /// Default limits: no history, a queue of 8 (64 for the recorder), 4
+    /// publishers, 16 subscribers.
     pub const DEFAULT: Qos = Qos {
         history: 0,
         buffer: 8,
+        max_buffer: 64,
         max_publishers: 4,
         max_subscribers: 16,
         max_nodes: 32,
@@ -44,7 +50,16 @@ impl Qos {
 
     /// Same limits with a per-subscriber queue of `buffer` samples.
     pub const fn with_buffer(self, buffer: usize) -> Qos {
-        Qos { buffer, ..self }
+        let max_buffer = if buffer > self.max_buffer {
+            buffer
+        } else {
+            self.max_buffer
+        };
+        Qos {
+            buffer,
+            max_buffer,
+            ..self
+        }
     }
 }
 

@@ -15,6 +15,7 @@ mod clock;
 mod domain;
 mod event_loop;
 pub mod logging;
+mod placement;
 mod ports;
 pub mod readiness;
 pub mod realtime;
@@ -29,6 +30,7 @@ use iceoryx2::prelude::*;
 pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake};
+pub use placement::{Placement, RobotInfo};
 pub use ports::{Publication, Subscription};
 pub use realtime::RealtimeSettings;
 
@@ -180,8 +182,18 @@ impl Runtime {
         &self,
         topic: &TopicName<T>,
     ) -> Result<Subscription<T>, RuntimeError> {
+        self.subscribe_buffered(topic, topic.qos().buffer)
+    }
+
+    /// Opens a subscriber with a queue of `buffer` samples (at most the topic's
+    /// `max_buffer`): for consumers that must not lose a sample while busy.
+    pub fn subscribe_buffered<T: Message + Debug>(
+        &self,
+        topic: &TopicName<T>,
+        buffer: usize,
+    ) -> Result<Subscription<T>, RuntimeError> {
         let (pubsub, event) = self.open_services(topic)?;
-        let buffer = topic.qos().buffer;
+        let buffer = buffer.clamp(1, topic.qos().max_buffer);
         let subscriber = retry_port(topic, "create a subscriber", || {
             pubsub.subscriber_builder().buffer_size(buffer).create()
         })?;
@@ -210,7 +222,7 @@ impl Runtime {
                 .service_builder(&name)
                 .publish_subscribe::<T>()
                 .history_size(qos.history)
-                .subscriber_max_buffer_size(qos.buffer.max(qos.history).max(1))
+                .subscriber_max_buffer_size(qos.max_buffer.max(qos.buffer).max(qos.history).max(1))
                 .max_publishers(qos.max_publishers)
                 .max_subscribers(qos.max_subscribers)
                 .max_nodes(qos.max_nodes)
