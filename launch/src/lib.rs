@@ -7,5 +7,6 @@ pub mod introspect;
 pub mod manifest;
 pub mod node;
 pub mod registry;
+pub mod report;
 pub mod scenario;
 pub mod supervisor;

@@ -58,6 +58,17 @@ enum Command {
     Echo(introspect::EchoArgs),
     /// Measure latency (medians and tails, beside a baseline, in one run).
     Bench(bench::BenchArgs),
+    /// The thesis's metrics and figures from a recording.
+    Report {
+        /// The recording (MCAP).
+        run: PathBuf,
+        /// Print JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write the SVG figures into this folder.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -141,6 +152,7 @@ fn main() -> ExitCode {
         Command::Topics(args) => exit(introspect::topics(args)),
         Command::Echo(args) => exit(introspect::echo(args)),
         Command::Bench(args) => exit(bench::run(args)),
+        Command::Report { run, json, plots } => exit(report(&run, json, plots.as_deref())),
     }
 }
 
@@ -172,6 +184,22 @@ fn launch(manifest: &manifest::Manifest, domain: Option<String>, grace_ms: u64) 
             Ok(())
         }
     }
+}
+
+fn report(run: &std::path::Path, json: bool, plots: Option<&std::path::Path>) -> Result<()> {
+    let recording = echelon::report::read(run)?;
+    let summary = echelon::report::analyse(&recording);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print!("{}", echelon::report::table(&summary));
+    }
+    if let Some(dir) = plots {
+        for path in echelon::report::plots(&recording, &summary, dir)? {
+            eprintln!("echelon: wrote {}", path.display());
+        }
+    }
+    Ok(())
 }
 
 fn exit(result: Result<()>) -> ExitCode {

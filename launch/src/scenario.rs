@@ -36,3 +36,42 @@ pub fn simulation(manifest: &Manifest, params: sim::params::SimParams) -> Result
     }
     Simulation::new(&world, robots, params, manifest.seed).map_err(Into::into)
 }
+
+/// Where a process sits in the stack: its robot (from `robot = …` in the
+/// manifest), that robot's leader, their kinematics and limits from their
+/// URDFs, and the seed.
+pub fn placement(
+    manifest: &Manifest,
+    robot: Option<&str>,
+) -> Result<interfaces::runtime::Placement> {
+    let name = robot.context("this node runs for a robot: give the process `robot = \"…\"`")?;
+    let info = |name: &str| -> Result<interfaces::runtime::RobotInfo> {
+        let robot = manifest
+            .robots
+            .get(name)
+            .with_context(|| format!("robot {name:?} is not in [robots]"))?;
+        let urdf = robot
+            .urdf
+            .as_ref()
+            .with_context(|| format!("robot {name}: its `urdf` gives its kinematics and limits"))?;
+        let model = sim::robot::load_robot(urdf)?;
+        let fp = model.footprint;
+        let radius_m = (fp.center_x_m.abs() + fp.length_m / 2.0).hypot(fp.width_m / 2.0);
+        Ok(interfaces::runtime::RobotInfo {
+            name: name.to_owned(),
+            drive: model.drive,
+            limits: model.limits,
+            radius_m,
+        })
+    };
+    let robot = info(name)?;
+    let leader = match manifest.robots.get(name).and_then(|r| r.leader.as_deref()) {
+        Some(leader) => Some(info(leader)?),
+        None => None,
+    };
+    Ok(interfaces::runtime::Placement {
+        robot,
+        leader,
+        seed: manifest.seed,
+    })
+}

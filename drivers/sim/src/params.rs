@@ -42,6 +42,104 @@ pub struct SimParams {
     /// Odometry slip: the wheels turn, the robot moves `factor` as far.
     #[serde(default)]
     pub slips: Vec<Slip>,
+    /// Replaces the URDF's camera detection values for every robot, e.g. to
+    /// run Table 5.1 (1–5 m, 100°) on the P3-AT's ZED description.
+    #[serde(default)]
+    pub camera: Option<CameraOverride>,
+}
+
+/// Camera detection values that override the URDF's (each optional).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraOverride {
+    pub range_min_m: Option<f64>,
+    pub range_max_m: Option<f64>,
+    pub hfov_deg: Option<f64>,
+    pub rate_hz: Option<f64>,
+    pub range_noise_stddev_m: Option<f64>,
+    pub bearing_noise_stddev_deg: Option<f64>,
+    pub heading_noise_stddev_deg: Option<f64>,
+}
+
+impl CameraOverride {
+    /// `spec` with the overridden values.
+    pub fn apply(&self, spec: &mut crate::spec::CameraSpec) {
+        let set = |target: &mut f64, value: Option<f64>| {
+            if let Some(v) = value {
+                *target = v;
+            }
+        };
+        set(&mut spec.range_min_m, self.range_min_m);
+        set(&mut spec.range_max_m, self.range_max_m);
+        set(&mut spec.hfov_rad, self.hfov_deg.map(f64::to_radians));
+        set(&mut spec.rate_hz, self.rate_hz);
+        set(&mut spec.range_noise_stddev_m, self.range_noise_stddev_m);
+        set(
+            &mut spec.bearing_noise_stddev_rad,
+            self.bearing_noise_stddev_deg.map(f64::to_radians),
+        );
+        set(
+            &mut spec.heading_noise_stddev_rad,
+            self.heading_noise_stddev_deg.map(f64::to_radians),
+        );
+    }
+
+    fn validate(&self) -> Result<(), ParamsError> {
+        let positive = [
+            ("camera.range_max_m", self.range_max_m),
+            ("camera.hfov_deg", self.hfov_deg),
+            ("camera.rate_hz", self.rate_hz),
+        ];
+        for (what, value) in positive {
+            if let Some(v) = value
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(ParamsError::Range {
+                    what,
+                    value: v,
+                    range: "> 0",
+                });
+            }
+        }
+        let non_negative = [
+            ("camera.range_min_m", self.range_min_m),
+            ("camera.range_noise_stddev_m", self.range_noise_stddev_m),
+            (
+                "camera.bearing_noise_stddev_deg",
+                self.bearing_noise_stddev_deg,
+            ),
+            (
+                "camera.heading_noise_stddev_deg",
+                self.heading_noise_stddev_deg,
+            ),
+        ];
+        for (what, value) in non_negative {
+            if let Some(v) = value
+                && !(v.is_finite() && v >= 0.0)
+            {
+                return Err(ParamsError::Negative { what, value: v });
+            }
+        }
+        if let Some(fov) = self.hfov_deg
+            && fov > 360.0
+        {
+            return Err(ParamsError::Range {
+                what: "camera.hfov_deg",
+                value: fov,
+                range: "(0, 360]",
+            });
+        }
+        if let (Some(lo), Some(hi)) = (self.range_min_m, self.range_max_m)
+            && lo >= hi
+        {
+            return Err(ParamsError::Range {
+                what: "camera.range_min_m",
+                value: lo,
+                range: "< range_max_m",
+            });
+        }
+        Ok(())
+    }
 }
 
 fn default_step_s() -> f64 {
@@ -67,6 +165,7 @@ impl Default for SimParams {
             camera_outages: Vec::new(),
             laser_faults: Vec::new(),
             slips: Vec::new(),
+            camera: None,
         }
     }
 }
@@ -161,6 +260,9 @@ pub enum ParamsError {
 impl SimParams {
     /// Checks values that do not depend on the robots of the stack.
     pub fn validate(&self) -> Result<(), ParamsError> {
+        if let Some(camera) = &self.camera {
+            camera.validate()?;
+        }
         if !(self.step_s > 0.0 && self.step_s <= 1.0) {
             return Err(ParamsError::Step(self.step_s));
         }

@@ -134,6 +134,14 @@ impl Simulation {
             }
         }
         let scene = Scene::new(world);
+        let mut robots = robots;
+        if let Some(camera) = &params.camera {
+            for setup in &mut robots {
+                if let Some(spec) = setup.model.camera.as_mut() {
+                    camera.apply(spec);
+                }
+            }
+        }
         let mut sim_robots = Vec::with_capacity(robots.len());
         for setup in &robots {
             if setup

@@ -1,0 +1,835 @@
+//! `echelon report RUN.mcap`: the numbers of ALGORITHMS §6 from a recording —
+//! formation error against the leader's *true* past path, distances to
+//! obstacles and robots, input bounds, leader losses, estimator error — as a
+//! table or JSON, and the thesis's figures as SVG.
+//!
+//! It reads the recorder's raw channels (each message's bytes, named by its
+//! type) and the manifest stored in the recording's metadata, and works on a
+//! recording cut short by a crash: it says so (`truncated`) and reports what
+//! is there. Only when nothing at all can be reported is it an error.
+
+pub mod svg;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use interfaces::geometry::{Pose2, angle_diff};
+use interfaces::msg::{BaseCommand, GroundTruth, LeaderDetection, Message, RelativePoseEstimate};
+use serde::Serialize;
+
+use crate::manifest::Manifest;
+
+/// What a recording holds that the report uses.
+#[derive(Default)]
+pub struct Recording {
+    pub manifest: Option<Manifest>,
+    pub manifest_problem: Option<String>,
+    pub truncated: bool,
+    pub truths: Vec<GroundTruth>,
+    pub commands: BTreeMap<String, Vec<BaseCommand>>,
+    pub detections: BTreeMap<String, Vec<LeaderDetection>>,
+    pub estimates: BTreeMap<String, Vec<RelativePoseEstimate>>,
+    pub messages: usize,
+}
+
+/// A message from its recorded bytes. Every type decoded here is one of
+/// `interfaces::msg`'s, which are `repr(C)`, padding-free and made only of
+/// integers and floats, so any bytes of the right length are a valid value.
+fn decode<T: Message>(bytes: &[u8]) -> Option<T> {
+    if bytes.len() != std::mem::size_of::<T>() {
+        return None;
+    }
+    // SAFETY: length checked; T is plain data for which every bit pattern is
+    // valid (see above); read_unaligned copes with the buffer's alignment.
+    Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
+}
+
+/// Reads `path`. Errors only if the file cannot be read or is not MCAP at all.
+pub fn read(path: &Path) -> Result<Recording> {
+    let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
+    if bytes.is_empty() {
+        bail!("{} is empty", path.display());
+    }
+    if !bytes.starts_with(mcap::MAGIC) {
+        bail!(
+            "{} is not an MCAP file (no MCAP magic at the start)",
+            path.display()
+        );
+    }
+    let mut rec = Recording {
+        truncated: !bytes.ends_with(mcap::MAGIC),
+        ..Recording::default()
+    };
+    let options = mcap::read::Options::IgnoreEndMagic.into();
+    let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
+        .with_context(|| format!("{} is not a readable MCAP file", path.display()))?;
+    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    for record in records {
+        let record = match record {
+            Ok(r) => r,
+            Err(_) => {
+                rec.truncated = true;
+                break;
+            }
+        };
+        match record {
+            mcap::records::Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name.clone());
+            }
+            mcap::records::Record::Channel(channel) => {
+                let schema = schemas.get(&channel.schema_id).cloned().unwrap_or_default();
+                channels.insert(channel.id, (channel.topic.clone(), schema));
+            }
+            mcap::records::Record::Metadata(meta) => {
+                if let Some(text) = meta.metadata.get("manifest") {
+                    match crate::manifest::load_str(
+                        Path::new("recorded manifest"),
+                        text.clone(),
+                        &[],
+                        &crate::registry::kind_specs(),
+                    ) {
+                        Ok(m) => rec.manifest = Some(m),
+                        Err(e) => rec.manifest_problem = Some(e.to_string()),
+                    }
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                    continue;
+                };
+                rec.messages += 1;
+                let robot = topic
+                    .rsplit_once('/')
+                    .map(|(r, _)| r.trim_start_matches('/').to_owned());
+                match schema.as_str() {
+                    GroundTruth::TYPE_NAME => rec.truths.extend(decode::<GroundTruth>(&data)),
+                    BaseCommand::TYPE_NAME => {
+                        if let (Some(robot), Some(m)) = (robot, decode::<BaseCommand>(&data)) {
+                            rec.commands.entry(robot).or_default().push(m);
+                        }
+                    }
+                    LeaderDetection::TYPE_NAME => {
+                        if let (Some(robot), Some(m)) = (robot, decode::<LeaderDetection>(&data)) {
+                            rec.detections.entry(robot).or_default().push(m);
+                        }
+                    }
+                    RelativePoseEstimate::TYPE_NAME => {
+                        if let (Some(robot), Some(m)) =
+                            (robot, decode::<RelativePoseEstimate>(&data))
+                        {
+                            rec.estimates.entry(robot).or_default().push(m);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+            _ => {}
+        }
+    }
+    if rec.messages == 0 {
+        bail!(
+            "{} holds no messages{}",
+            path.display(),
+            if rec.truncated {
+                " (it was cut short)"
+            } else {
+                ""
+            }
+        );
+    }
+    Ok(rec)
+}
+
+/// p50 / p95 / max of a sample.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Spread {
+    pub p50: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    fn of(values: &[f64]) -> Option<Spread> {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[(((v.len() - 1) as f64) * q).round() as usize];
+        Some(Spread {
+            p50: at(0.5),
+            p95: at(0.95),
+            max: at(1.0),
+        })
+    }
+}
+
+/// The report of one robot.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct RobotReport {
+    pub collisions: usize,
+    pub min_obstacle_distance_m: Option<f64>,
+    pub min_robot_distance_m: Option<f64>,
+    pub max_abs_v: Option<f64>,
+    pub max_abs_omega: Option<f64>,
+    pub formation_error_m: Option<Spread>,
+    pub formation_error_free_m: Option<Spread>,
+    /// Share of free-space samples after convergence within 0.2 m.
+    pub formation_within_0_2m_free: Option<f64>,
+    pub convergence_time_s: Option<f64>,
+    pub leader_loss_events: Option<usize>,
+    pub max_reacquire_s: Option<f64>,
+    pub estimator_rmse_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub scenario: String,
+    pub duration_s: f64,
+    pub truncated: bool,
+    pub lambda2_min: Option<f64>,
+    pub robots: BTreeMap<String, RobotReport>,
+    /// What could not be computed, and why.
+    pub missing: Vec<String>,
+}
+
+/// A formation slot: arc length behind the leader along its path, and offset to its left.
+#[derive(Debug, Clone, Copy)]
+pub struct Slot {
+    pub along_m: f64,
+    pub left_m: f64,
+}
+
+/// The follower slots of the manifest: from each follower's `reference`
+/// process (`slot_along_m`, `slot_left_m`).
+fn slots(manifest: &Manifest) -> BTreeMap<String, Slot> {
+    let mut out = BTreeMap::new();
+    for p in &manifest.processes {
+        if p.kind != "reference" {
+            continue;
+        }
+        let get = |k: &str| {
+            p.params
+                .get(k)
+                .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        };
+        if let (Some(robot), Some(along_m), Some(left_m)) =
+            (&p.robot, get("slot_along_m"), get("slot_left_m"))
+        {
+            out.insert(robot.clone(), Slot { along_m, left_m });
+        }
+    }
+    out
+}
+
+/// The point `slot` of the leader's true path `path` (oldest first) as it is
+/// at its last sample: `along_m` of arc back from the newest pose, `left_m` to
+/// the left of the path's heading there. `None` while the path is shorter.
+/// Also returns the heading change of the path between that point and the
+/// leader (how much the formation is bent there).
+pub fn slot_on_path(path: &[Pose2], slot: Slot) -> Option<([f64; 2], f64)> {
+    let newest = *path.last()?;
+    let mut walked = 0.0;
+    for w in path.windows(2).rev() {
+        let (a, b) = (w[0], w[1]);
+        let step = (b.x - a.x).hypot(b.y - a.y);
+        if walked + step >= slot.along_m && step > 0.0 {
+            let f = (slot.along_m - walked) / step;
+            let (x, y) = (b.x + (a.x - b.x) * f, b.y + (a.y - b.y) * f);
+            let heading = (b.y - a.y).atan2(b.x - a.x);
+            let point = [
+                x - slot.left_m * heading.sin(),
+                y + slot.left_m * heading.cos(),
+            ];
+            let bend = angle_diff(newest.theta, heading).abs();
+            return Some((point, bend));
+        }
+        walked += step;
+    }
+    None
+}
+
+/// The report of a recording.
+pub fn analyse(rec: &Recording) -> Report {
+    let mut missing = Vec::new();
+    let names: Vec<String> = match &rec.manifest {
+        Some(m) => m.robots.keys().cloned().collect(),
+        None => {
+            missing.push(format!(
+                "no manifest in the recording's metadata{}: robots are numbered, no formation error",
+                rec.manifest_problem.as_ref().map(|p| format!(" ({p})")).unwrap_or_default()
+            ));
+            (0..rec.truths.first().map_or(0, |t| t.len()))
+                .map(|i| format!("robot{i}"))
+                .collect()
+        }
+    };
+    let scenario = rec
+        .manifest
+        .as_ref()
+        .map_or_else(|| "unknown".to_owned(), |m| m.name.clone());
+    let (t0, t1) = match (rec.truths.first(), rec.truths.last()) {
+        (Some(a), Some(b)) => (a.header.stamp_ns, b.header.stamp_ns),
+        _ => {
+            missing.push("no sim/truth: no distances, collisions or formation error".to_owned());
+            (0, 0)
+        }
+    };
+    let time = |stamp: u64| stamp.saturating_sub(t0) as f64 * 1e-9;
+    let scene = rec
+        .manifest
+        .as_ref()
+        .and_then(|m| m.world.as_ref())
+        .and_then(|w| match sim::world::load_world(w) {
+            Ok(world) => Some(sim::scene::Scene::new(&world)),
+            Err(e) => {
+                missing.push(format!("world {}: {e}: no obstacle distances", w.display()));
+                None
+            }
+        });
+    let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
+    let leaders: BTreeMap<String, String> = rec
+        .manifest
+        .as_ref()
+        .map(|m| {
+            m.robots
+                .iter()
+                .filter_map(|(n, r)| r.leader.clone().map(|l| (n.clone(), l)))
+                .collect()
+        })
+        .unwrap_or_default();
+
+    let mut robots = BTreeMap::new();
+    for (i, name) in names.iter().enumerate() {
+        let mut r = RobotReport::default();
+        let poses: Vec<(f64, Pose2, bool)> = rec
+            .truths
+            .iter()
+            .filter_map(|t| {
+                t.robot(i)
+                    .map(|rt| (time(t.header.stamp_ns), rt.pose, rt.collided))
+            })
+            .collect();
+        r.collisions = poses.windows(2).filter(|w| w[1].2 && !w[0].2).count()
+            + usize::from(poses.first().is_some_and(|p| p.2));
+        if let Some(scene) = &scene {
+            r.min_obstacle_distance_m = poses
+                .iter()
+                .filter_map(|(_, p, _)| scene.clearance([p.x, p.y]).map(|(d, _)| d))
+                .reduce(f64::min);
+        }
+        r.min_robot_distance_m = rec
+            .truths
+            .iter()
+            .flat_map(|t| {
+                let me = t.robot(i).map(|x| x.pose);
+                (0..t.len()).filter(move |j| *j != i).filter_map(move |j| {
+                    let (a, b) = (me?, t.robot(j)?.pose);
+                    Some((a.x - b.x).hypot(a.y - b.y))
+                })
+            })
+            .reduce(f64::min);
+        if let Some(cmds) = rec.commands.get(name) {
+            r.max_abs_v = cmds.iter().map(|c| c.v_mps.abs()).reduce(f64::max);
+            r.max_abs_omega = cmds.iter().map(|c| c.omega_radps.abs()).reduce(f64::max);
+        }
+        if let Some(dets) = rec.detections.get(name) {
+            let (events, longest) = losses(
+                dets.iter()
+                    .map(|d| (time(d.header.stamp_ns), d.has_position())),
+            );
+            r.leader_loss_events = Some(events);
+            r.max_reacquire_s = Some(longest);
+        }
+        let leader_index = leaders
+            .get(name)
+            .and_then(|l| names.iter().position(|n| n == l));
+        if let (Some(est), Some(li)) = (rec.estimates.get(name), leader_index) {
+            let truth_at: BTreeMap<u64, &GroundTruth> =
+                rec.truths.iter().map(|t| (t.header.stamp_ns, t)).collect();
+            let errors: Vec<f64> = est
+                .iter()
+                .filter(|e| e.is_valid())
+                .filter_map(|e| {
+                    let t = truth_at.get(&e.header.stamp_ns)?;
+                    let rel = t.robot(i)?.pose.between(&t.robot(li)?.pose);
+                    Some((e.pose.x - rel.x).powi(2) + (e.pose.y - rel.y).powi(2))
+                })
+                .collect();
+            if !errors.is_empty() {
+                r.estimator_rmse_m =
+                    Some((errors.iter().sum::<f64>() / errors.len() as f64).sqrt());
+            }
+        }
+        if let (Some(slot), Some(li)) = (slots.get(name), leader_index) {
+            formation(&mut r, rec, scene.as_ref(), i, li, *slot, &time);
+        } else if leaders.contains_key(name) {
+            missing.push(format!(
+                "{name}: no `reference` process with slot_along_m/slot_left_m: no formation error"
+            ));
+        }
+        robots.insert(name.clone(), r);
+    }
+    Report {
+        scenario,
+        duration_s: time(t1),
+        truncated: rec.truncated,
+        lambda2_min: None,
+        robots,
+        missing,
+    }
+}
+
+/// Robots farther than this from every obstacle, on a path bent less than
+/// [`FREE_BEND_RAD`] between slot and leader, are in "free space" (ALGORITHMS §6:
+/// fluctuations are expected only near obstacles and turns).
+pub const FREE_CLEARANCE_M: f64 = 1.2;
+pub const FREE_BEND_RAD: f64 = 0.15;
+/// A formation error below this for [`SETTLE_S`] counts as converged.
+pub const CONVERGED_M: f64 = 0.2;
+pub const SETTLE_S: f64 = 3.0;
+
+fn formation(
+    r: &mut RobotReport,
+    rec: &Recording,
+    scene: Option<&sim::scene::Scene>,
+    i: usize,
+    leader: usize,
+    slot: Slot,
+    time: &dyn Fn(u64) -> f64,
+) {
+    let mut path: Vec<Pose2> = Vec::with_capacity(rec.truths.len());
+    let mut all = Vec::new();
+    let mut free = Vec::new();
+    for t in &rec.truths {
+        let (Some(me), Some(lead)) = (t.robot(i), t.robot(leader)) else {
+            continue;
+        };
+        if path
+            .last()
+            .is_none_or(|p: &Pose2| (p.x - lead.pose.x).hypot(p.y - lead.pose.y) > 1e-4)
+        {
+            path.push(lead.pose);
+        }
+        let Some((point, bend)) = slot_on_path(&path, slot) else {
+            continue;
+        };
+        let e = (me.pose.x - point[0]).hypot(me.pose.y - point[1]);
+        let clear = |p: Pose2| {
+            scene.is_none_or(|s| {
+                s.clearance([p.x, p.y])
+                    .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+            })
+        };
+        let is_free = bend < FREE_BEND_RAD && clear(me.pose) && clear(lead.pose);
+        let ts = time(t.header.stamp_ns);
+        all.push((ts, e));
+        if is_free {
+            free.push((ts, e));
+        }
+    }
+    r.formation_error_m = Spread::of(&all.iter().map(|x| x.1).collect::<Vec<_>>());
+    r.formation_error_free_m = Spread::of(&free.iter().map(|x| x.1).collect::<Vec<_>>());
+    // Converged: the first time the error stays under CONVERGED_M for SETTLE_S.
+    let mut since = None;
+    for &(ts, e) in &all {
+        if e <= CONVERGED_M {
+            let start = *since.get_or_insert(ts);
+            if ts - start >= SETTLE_S {
+                r.convergence_time_s = Some(start);
+                break;
+            }
+        } else {
+            since = None;
+        }
+    }
+    if let Some(tc) = r.convergence_time_s {
+        let after: Vec<f64> = free
+            .iter()
+            .filter(|(ts, _)| *ts >= tc)
+            .map(|x| x.1)
+            .collect();
+        if !after.is_empty() {
+            r.formation_within_0_2m_free = Some(
+                after.iter().filter(|e| **e <= CONVERGED_M).count() as f64 / after.len() as f64,
+            );
+        }
+    }
+}
+
+/// Leader-loss events (runs without a detection lasting ≥ 0.5 s) and the
+/// longest time to re-acquire, from (time, detected) per camera frame.
+fn losses(frames: impl Iterator<Item = (f64, bool)>) -> (usize, f64) {
+    let mut events = 0;
+    let mut longest: f64 = 0.0;
+    let mut last_seen: Option<f64> = None;
+    let mut lost_since: Option<f64> = None;
+    for (t, seen) in frames {
+        if seen {
+            if let Some(since) = lost_since.take() {
+                let gap = t - last_seen.unwrap_or(since);
+                if gap >= 0.5 {
+                    events += 1;
+                    longest = longest.max(gap);
+                }
+            }
+            last_seen = Some(t);
+        } else if lost_since.is_none() {
+            lost_since = Some(t);
+        }
+    }
+    if let Some(since) = lost_since
+        && last_seen.is_some()
+    {
+        let _ = since;
+    }
+    (events, longest)
+}
+
+fn fmt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".to_owned(), |x| format!("{x:.digits$}"))
+}
+
+/// The summary table.
+pub fn table(report: &Report) -> String {
+    let mut out = format!(
+        "scenario {}: {:.1} s{}\n",
+        report.scenario,
+        report.duration_s,
+        if report.truncated {
+            " (recording cut short)"
+        } else {
+            ""
+        }
+    );
+    out.push_str(&format!(
+        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8}\n",
+        "robot",
+        "coll",
+        "min obs",
+        "min rob",
+        "|v|max",
+        "|w|max",
+        "err p50",
+        "free p95",
+        "free max",
+        "conv s",
+        "losses",
+        "reacq s",
+        "est rmse"
+    ));
+    for (name, r) in &report.robots {
+        out.push_str(&format!(
+            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8}\n",
+            name,
+            r.collisions,
+            fmt(r.min_obstacle_distance_m, 2),
+            fmt(r.min_robot_distance_m, 2),
+            fmt(r.max_abs_v, 2),
+            fmt(r.max_abs_omega, 2),
+            fmt(r.formation_error_m.map(|s| s.p50), 3),
+            fmt(r.formation_error_free_m.map(|s| s.p95), 3),
+            fmt(r.formation_error_free_m.map(|s| s.max), 3),
+            fmt(r.convergence_time_s, 1),
+            r.leader_loss_events
+                .map_or_else(|| "-".to_owned(), |n| n.to_string()),
+            fmt(r.max_reacquire_s, 1),
+            fmt(r.estimator_rmse_m, 3),
+        ));
+    }
+    for m in &report.missing {
+        out.push_str(&format!("note: {m}\n"));
+    }
+    out
+}
+
+/// Writes paths.svg, formation_error.svg, distances.svg and inputs.svg into `dir`.
+pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+    use svg::{Series, Shape};
+    std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+    let names: Vec<&String> = report.robots.keys().collect();
+    let t0 = rec.truths.first().map_or(0, |t| t.header.stamp_ns);
+    let time = |stamp: u64| stamp.saturating_sub(t0) as f64 * 1e-9;
+    let mut written = Vec::new();
+    let mut write = |name: &str, text: String| -> Result<()> {
+        let path = dir.join(name);
+        std::fs::write(&path, text).with_context(|| format!("write {}", path.display()))?;
+        written.push(path);
+        Ok(())
+    };
+    // Paths over the map.
+    let world = rec
+        .manifest
+        .as_ref()
+        .and_then(|m| m.world.as_ref())
+        .and_then(|w| sim::world::load_world(w).ok());
+    let shapes: Vec<Shape> = world
+        .iter()
+        .flat_map(|w| w.obstacles.iter())
+        .map(|o| match o.shape {
+            sim::world::ObstacleShape::Disk { center, radius } => Shape::Circle { center, radius },
+            sim::world::ObstacleShape::Box { center, size, yaw } => {
+                Shape::Polygon(rect(center, [size[0] / 2.0, size[1] / 2.0], yaw))
+            }
+            sim::world::ObstacleShape::Wall {
+                from,
+                to,
+                thickness,
+            } => {
+                let center = [(from[0] + to[0]) / 2.0, (from[1] + to[1]) / 2.0];
+                let len = (to[0] - from[0]).hypot(to[1] - from[1]);
+                Shape::Polygon(rect(
+                    center,
+                    [len / 2.0, thickness / 2.0],
+                    (to[1] - from[1]).atan2(to[0] - from[0]),
+                ))
+            }
+        })
+        .collect();
+    let paths: Vec<Series> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| Series {
+            name: (*n).clone(),
+            points: rec
+                .truths
+                .iter()
+                .filter_map(|t| t.robot(i))
+                .map(|r| (r.pose.x, r.pose.y))
+                .collect(),
+        })
+        .collect();
+    write(
+        "paths.svg",
+        svg::map_plot(&format!("{}: paths", report.scenario), &shapes, &paths),
+    )?;
+    // Formation error.
+    let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
+    let leaders: BTreeMap<String, String> = rec
+        .manifest
+        .as_ref()
+        .map(|m| {
+            m.robots
+                .iter()
+                .filter_map(|(n, r)| r.leader.clone().map(|l| (n.clone(), l)))
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut errors = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        let (Some(slot), Some(li)) = (
+            slots.get(*name),
+            leaders
+                .get(*name)
+                .and_then(|l| names.iter().position(|n| *n == l)),
+        ) else {
+            continue;
+        };
+        let mut path: Vec<Pose2> = Vec::new();
+        let mut points = Vec::new();
+        for t in &rec.truths {
+            let (Some(me), Some(lead)) = (t.robot(i), t.robot(li)) else {
+                continue;
+            };
+            if path
+                .last()
+                .is_none_or(|p: &Pose2| (p.x - lead.pose.x).hypot(p.y - lead.pose.y) > 1e-4)
+            {
+                path.push(lead.pose);
+            }
+            if let Some((pt, _)) = slot_on_path(&path, *slot) {
+                points.push((
+                    time(t.header.stamp_ns),
+                    (me.pose.x - pt[0]).hypot(me.pose.y - pt[1]),
+                ));
+            }
+        }
+        errors.push(Series {
+            name: (*name).clone(),
+            points,
+        });
+    }
+    write(
+        "formation_error.svg",
+        svg::line_plot(
+            "formation error (to the slot on the leader's true path)",
+            "t (s)",
+            "error (m)",
+            &errors,
+            &[(CONVERGED_M, "0.2 m")],
+        ),
+    )?;
+    // Distances.
+    let scene = world.as_ref().map(sim::scene::Scene::new);
+    let mut dists = Vec::new();
+    for (i, name) in names.iter().enumerate() {
+        if let Some(scene) = &scene {
+            dists.push(Series {
+                name: format!("{name} to obstacles"),
+                points: rec
+                    .truths
+                    .iter()
+                    .filter_map(|t| {
+                        let p = t.robot(i)?.pose;
+                        Some((time(t.header.stamp_ns), scene.clearance([p.x, p.y])?.0))
+                    })
+                    .collect(),
+            });
+        }
+        dists.push(Series {
+            name: format!("{name} to robots"),
+            points: rec
+                .truths
+                .iter()
+                .filter_map(|t| {
+                    let p = t.robot(i)?.pose;
+                    let d = (0..t.len())
+                        .filter(|j| *j != i)
+                        .filter_map(|j| t.robot(j))
+                        .map(|o| (o.pose.x - p.x).hypot(o.pose.y - p.y))
+                        .reduce(f64::min)?;
+                    Some((time(t.header.stamp_ns), d))
+                })
+                .collect(),
+        });
+    }
+    write(
+        "distances.svg",
+        svg::line_plot(
+            "distances",
+            "t (s)",
+            "distance (m)",
+            &dists,
+            &[(0.5, "0.5 m")],
+        ),
+    )?;
+    // Inputs.
+    let mut inputs = Vec::new();
+    for (name, cmds) in &rec.commands {
+        inputs.push(Series {
+            name: format!("{name} v (m/s)"),
+            points: cmds
+                .iter()
+                .map(|c| (time(c.header.stamp_ns), c.v_mps))
+                .collect(),
+        });
+        inputs.push(Series {
+            name: format!("{name} ω (rad/s)"),
+            points: cmds
+                .iter()
+                .map(|c| (time(c.header.stamp_ns), c.omega_radps))
+                .collect(),
+        });
+    }
+    write(
+        "inputs.svg",
+        svg::line_plot(
+            "commanded inputs",
+            "t (s)",
+            "v (m/s), ω (rad/s)",
+            &inputs,
+            &[],
+        ),
+    )?;
+    Ok(written)
+}
+
+fn rect(center: [f64; 2], half: [f64; 2], yaw: f64) -> Vec<[f64; 2]> {
+    let (s, c) = yaw.sin_cos();
+    [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+        .iter()
+        .map(|k| {
+            let (x, y) = (k[0] * half[0], k[1] * half[1]);
+            [center[0] + c * x - s * y, center[1] + s * x + c * y]
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_slot_lies_on_the_true_path_behind_and_to_the_left() {
+        // A straight leader path along +x, 0.1 m steps, newest at x = 5.
+        let path: Vec<Pose2> = (0..=50)
+            .map(|k| Pose2::new(k as f64 * 0.1, 0.0, 0.0))
+            .collect();
+        let (p, bend) = slot_on_path(
+            &path,
+            Slot {
+                along_m: 1.5,
+                left_m: 0.5,
+            },
+        )
+        .unwrap();
+        assert!(
+            (p[0] - 3.5).abs() < 1e-9 && (p[1] - 0.5).abs() < 1e-9,
+            "{p:?}"
+        );
+        assert!(bend < 1e-9);
+        assert!(
+            slot_on_path(
+                &path[..10],
+                Slot {
+                    along_m: 1.5,
+                    left_m: 0.5
+                }
+            )
+            .is_none()
+        );
+        // A quarter circle of radius 2: the slot 1 rad of arc back, offset left
+        // (towards the centre) by 0.5 = on the circle of radius 1.5.
+        let arc: Vec<Pose2> = (0..=1000)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::FRAC_PI_2 / 1000.0;
+                Pose2::new(2.0 * a.sin(), 2.0 - 2.0 * a.cos(), a)
+            })
+            .collect();
+        let (p, bend) = slot_on_path(
+            &arc,
+            Slot {
+                along_m: 2.0,
+                left_m: 0.5,
+            },
+        )
+        .unwrap();
+        let a = std::f64::consts::FRAC_PI_2 - 1.0;
+        assert!(
+            (p[0] - 1.5 * a.sin()).abs() < 1e-3 && (p[1] - (2.0 - 1.5 * a.cos())).abs() < 1e-3,
+            "{p:?}"
+        );
+        assert!((bend - 1.0).abs() < 1e-2);
+    }
+
+    #[test]
+    fn losses_count_gaps_of_half_a_second_or_more() {
+        let frames = (0..300).map(|k| {
+            let t = k as f64 / 30.0;
+            (t, !(2.0..3.0).contains(&t) && !(5.0..5.2).contains(&t))
+        });
+        let (events, longest) = losses(frames);
+        assert_eq!(events, 1);
+        assert!((longest - 1.0).abs() < 0.05, "{longest}");
+    }
+
+    #[test]
+    fn not_mcap_and_empty_files_are_refused_with_a_reason() {
+        let dir = std::env::temp_dir().join(format!("echelon-report-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let empty = dir.join("empty.mcap");
+        std::fs::write(&empty, b"").unwrap();
+        assert!(read(&empty).err().unwrap().to_string().contains("is empty"));
+        let text = dir.join("text.mcap");
+        std::fs::write(&text, b"hello, not a recording").unwrap();
+        assert!(
+            read(&text)
+                .err()
+                .unwrap()
+                .to_string()
+                .contains("not an MCAP file")
+        );
+    }
+}
