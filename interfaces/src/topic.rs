@@ -221,4 +221,8 @@ pub mod names {
     pub const TRUTH: Topic<GroundTruth> = Topic::new("sim/truth");
     /// `fleet/reference`: the virtual leader of chapter 3.
     pub const FLEET_REFERENCE: Topic<FormationReference> = Topic::new("fleet/reference");
+    /// `recorder/progress`: the newest tick the recorder has written completely
+    /// (a copy of that `sim/clock` tick); the lockstep simulator holds its next
+    /// step while the recorder lags more than its window behind.
+    pub const RECORDER_PROGRESS: Topic<Tick> = Topic::new("recorder/progress");
 }

@@ -6,6 +6,7 @@ pub mod bench_sim;
 pub mod introspect;
 pub mod manifest;
 pub mod node;
+pub mod recording;
 pub mod registry;
 pub mod report;
 pub mod scenario;

@@ -83,12 +83,6 @@ fn main() -> ExitCode {
             grace_ms,
         } => {
             let _span = interfaces::runtime::logging::init("launch");
-            if record.is_some() {
-                eprintln!(
-                    "echelon: --record: this build has no recorder node yet (it arrives with the MCAP recorder); nothing started"
-                );
-                return ExitCode::from(EXIT_BAD_INPUT);
-            }
             let mut sets = sets;
             if let Some(seed) = seed {
                 sets.push(format!("seed={seed}"));
@@ -120,7 +114,9 @@ fn main() -> ExitCode {
                     return ExitCode::from(EXIT_BAD_INPUT);
                 }
             };
-            exit(launch(&manifest, domain, grace_ms))
+            let mut manifest = manifest;
+            let recording = echelon::recording::plan(&mut manifest, record.as_deref());
+            exit(launch(&manifest, domain, grace_ms, recording.as_deref()))
         }
         Command::Check { file, sets } => {
             match manifest::load(&file, &sets, &registry::kind_specs()) {
@@ -156,7 +152,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn launch(manifest: &manifest::Manifest, domain: Option<String>, grace_ms: u64) -> Result<()> {
+fn launch(
+    manifest: &manifest::Manifest,
+    domain: Option<String>,
+    grace_ms: u64,
+    recording: Option<&std::path::Path>,
+) -> Result<()> {
     let domain = match domain {
         Some(d) => Domain::new(&d)?,
         None => Domain::generate(&manifest.name),
@@ -174,15 +175,42 @@ fn launch(manifest: &manifest::Manifest, domain: Option<String>, grace_ms: u64) 
         domain,
         grace: std::time::Duration::from_millis(grace_ms),
     };
+    if let Some(path) = recording {
+        eprintln!("echelon: recording to {}", path.display());
+    }
     let outcome = supervisor::launch(manifest, &options);
     let _ = std::fs::remove_dir_all(&run_dir);
     let outcome = outcome?;
+    if let Some(path) = recording {
+        summarise(path);
+    }
     match outcome {
         supervisor::Outcome::Failed(why) => anyhow::bail!("stack failed: {why}"),
         other => {
             tracing::info!("stack ended: {other:?}");
             Ok(())
         }
+    }
+}
+
+/// The end of a recorded run: the report's table, and the figures beside the
+/// recording. A report that cannot be made is said, not fatal.
+fn summarise(path: &std::path::Path) {
+    match echelon::report::read(path) {
+        Ok(recording) => {
+            let summary = echelon::report::analyse(&recording);
+            print!("{}", echelon::report::table(&summary));
+            let dir = path.with_extension("plots");
+            match echelon::report::plots(&recording, &summary, &dir) {
+                Ok(_) => eprintln!(
+                    "echelon: recording {}, figures in {}",
+                    path.display(),
+                    dir.display()
+                ),
+                Err(e) => eprintln!("echelon: could not write the figures: {e:#}"),
+            }
+        }
+        Err(e) => eprintln!("echelon: no report: {e:#}"),
     }
 }
 

@@ -27,6 +27,30 @@ impl NodeParams for sim::params::SimParams {
     }
 }
 
+impl NodeParams for reconstructor::Params {
+    fn validate(&self) -> Result<(), String> {
+        reconstructor::Params::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+impl NodeParams for reference::Params {
+    fn validate(&self) -> Result<(), String> {
+        reference::Params::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+impl NodeParams for controller::ControllerParams {
+    fn validate(&self) -> Result<(), String> {
+        controller::ControllerParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
+impl NodeParams for recorder::RecorderParams {
+    fn validate(&self) -> Result<(), String> {
+        recorder::RecorderParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -57,6 +81,17 @@ pub struct NodeContext {
     /// The whole (resolved) stack, for nodes that need more than their own
     /// parameters: the simulator (robots, world, seed, duration), the recorder.
     pub manifest: Option<crate::manifest::Manifest>,
+}
+
+impl NodeContext {
+    /// The process's placement (its robot, that robot's leader, the seed).
+    pub fn placement(&self) -> anyhow::Result<interfaces::runtime::Placement> {
+        let manifest = self
+            .manifest
+            .as_ref()
+            .context("this node needs the stack's manifest (--manifest)")?;
+        crate::scenario::placement(manifest, self.robot.as_deref())
+    }
 }
 
 pub const KINDS: &[NodeKind] = &[
@@ -98,7 +133,73 @@ pub const KINDS: &[NodeKind] = &[
             crate::scenario::simulation(manifest, params).map(|_| ())
         }),
     },
+    NodeKind {
+        name: "reconstructor",
+        summary: "Algorithm 5.2: the leader's recent poses in the current follower frame",
+        check_params: check::<reconstructor::Params>,
+        run: |rt, cx| {
+            let params: reconstructor::Params = parse(&cx.params)?;
+            let placement = cx.placement()?;
+            Ok(reconstructor::node::run(rt, &params, &placement)?)
+        },
+        check_stack: Some(needs_robot),
+    },
+    NodeKind {
+        name: "reference",
+        summary: "Algorithm 5.3: the follower's reference from the leader's track and its slot",
+        check_params: check::<reference::Params>,
+        run: |rt, cx| {
+            let params: reference::Params = parse(&cx.params)?;
+            let placement = cx.placement()?;
+            Ok(reference::node::run(rt, &params, &placement)?)
+        },
+        check_stack: Some(needs_robot),
+    },
+    NodeKind {
+        name: "controller",
+        summary: "formation controllers: flexible (ch. 5, eqs. 5.21/5.31), path (eqs. 4.11-4.12, Alg. 4.1)",
+        check_params: check::<controller::ControllerParams>,
+        run: |rt, cx| {
+            let mut params: controller::ControllerParams = parse(&cx.params)?;
+            let placement = cx.placement()?;
+            // The laser mount comes from the robot's URDF unless the manifest
+            // gives one.
+            if !cx.params.contains_key("laser_mount")
+                && let Some(mount) =
+                    crate::scenario::laser_mount(cx.manifest.as_ref(), cx.robot.as_deref())?
+            {
+                params.laser_mount = [mount.x, mount.y, mount.theta.to_degrees()];
+            }
+            for warning in params.warnings(&placement.robot.limits) {
+                tracing::warn!("{warning}");
+            }
+            Ok(controller::run(rt, &params, &placement)?)
+        },
+        check_stack: Some(needs_robot),
+    },
+    NodeKind {
+        name: "recorder",
+        summary: "writes every topic of the stack to one MCAP file (Foxglove views + raw payloads)",
+        check_params: check::<recorder::RecorderParams>,
+        run: |rt, cx| {
+            let params: recorder::RecorderParams = parse(&cx.params)?;
+            let manifest = cx
+                .manifest
+                .as_ref()
+                .context("the recorder needs the stack's manifest (--manifest)")?;
+            let setup = crate::scenario::recording_setup(manifest)?;
+            let names: Vec<&String> = manifest.robots.keys().collect();
+            let topics = recorder::TopicList::stack(&names);
+            Ok(recorder::node::run(rt, &params, setup, &topics)?)
+        },
+        check_stack: None,
+    },
 ];
+
+/// A node that runs for one robot of the stack.
+fn needs_robot(manifest: &Manifest, process: &Process) -> anyhow::Result<()> {
+    crate::scenario::placement(manifest, process.robot.as_deref()).map(|_| ())
+}
 
 /// Runs every process's stack check; the first failure, named by process.
 pub fn check_stack(manifest: &Manifest) -> anyhow::Result<()> {

@@ -75,3 +75,67 @@ pub fn placement(
         seed: manifest.seed,
     })
 }
+
+/// The laser's mount on `robot`, from its URDF.
+pub fn laser_mount(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<Option<Pose2>> {
+    let (Some(manifest), Some(robot)) = (manifest, robot) else {
+        return Ok(None);
+    };
+    let Some(urdf) = manifest.robots.get(robot).and_then(|r| r.urdf.as_ref()) else {
+        return Ok(None);
+    };
+    Ok(sim::robot::load_robot(urdf)?.laser.map(|l| l.mount))
+}
+
+/// What the recorder stores besides messages: the resolved manifest, the
+/// seed, the software version, each robot's sensor frames (from its URDF) and
+/// the world's obstacles. Robots in manifest (name) order, as in `sim/truth`.
+pub fn recording_setup(manifest: &Manifest) -> Result<recorder::RecordingSetup> {
+    let mut robots = Vec::with_capacity(manifest.robots.len());
+    for (name, robot) in &manifest.robots {
+        let mut frames = recorder::RobotFrames::new(name.clone());
+        if let Some(urdf) = &robot.urdf {
+            let model = sim::robot::load_robot(urdf)?;
+            frames.laser_mount = model.laser.map(|l| l.mount);
+            frames.camera_mount = model.camera.map(|c| c.mount);
+            let fp = model.footprint;
+            frames.body_radius_m =
+                Some((fp.center_x_m.abs() + fp.length_m / 2.0).hypot(fp.width_m / 2.0));
+        }
+        robots.push(frames);
+    }
+    let world_obstacles = match &manifest.world {
+        Some(path) => sim::world::load_world(path)?
+            .obstacles
+            .into_iter()
+            .map(|o| recorder::WorldObstacle {
+                name: o.name,
+                shape: match o.shape {
+                    sim::world::ObstacleShape::Disk { center, radius } => {
+                        recorder::ObstacleShape::Disk { center, radius }
+                    }
+                    sim::world::ObstacleShape::Box { center, size, yaw } => {
+                        recorder::ObstacleShape::Box { center, size, yaw }
+                    }
+                    sim::world::ObstacleShape::Wall {
+                        from,
+                        to,
+                        thickness,
+                    } => recorder::ObstacleShape::Wall {
+                        from,
+                        to,
+                        thickness,
+                    },
+                },
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    Ok(recorder::RecordingSetup {
+        manifest_toml: manifest.to_toml_string(),
+        seed: manifest.seed,
+        software_version: format!("echelon {}", env!("CARGO_PKG_VERSION")),
+        robots,
+        world_obstacles,
+    })
+}

@@ -72,6 +72,7 @@ pub fn run(
         });
         cmds.push(rt.subscribe(&names::CMD.of(&name))?);
     }
+    let progress = rt.subscribe(&names::RECORDER_PROGRESS.name())?;
     let mut truth_port = rt.publish(&names::TRUTH.name())?;
     let mut clock_port = rt.publish(&names::CLOCK.name())?;
     let mut scan = LaserScan::empty();
@@ -116,6 +117,7 @@ pub fn run(
             let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
             let mut received = vec![false; robots.len()];
             let mut waiting_since = Instant::now();
+            let mut recorded: Option<u64> = None;
             rt.run_loop(spec.interval(DEADLINE_CHECK), |wake| {
                 if let Wake::Input(i) = wake {
                     let now = sim.time_ns();
@@ -147,6 +149,7 @@ pub fn run(
                 }
                 commands.iter_mut().for_each(|c| *c = None);
                 received.iter_mut().for_each(|r| *r = false);
+                wait_for_recorder(&sim, &progress, &mut recorded, deadline)?;
                 publish_step(&mut sim, &mut robots)?;
                 waiting_since = Instant::now();
                 Ok::<_, RuntimeError>(Flow::Continue)
@@ -189,6 +192,41 @@ pub fn run(
     })?;
     tracing::info!("simulated {:.2} s in {} steps", sim.elapsed_s(), sim.step());
     Ok(exit)
+}
+
+/// Lockstep flow control with the recorder: before publishing step k, wait
+/// until it has written step k − window (if a recorder runs at all), so it
+/// never has to drop a message however busy the machine is. Bounded by the
+/// command deadline: a stuck recorder costs a warning, not a hung run.
+fn wait_for_recorder(
+    sim: &Simulation,
+    progress: &Subscription<interfaces::msg::Tick>,
+    recorded: &mut Option<u64>,
+    deadline: Duration,
+) -> Result<(), RuntimeError> {
+    let window = sim.params().recorder_window_steps;
+    let needed = sim.step().saturating_sub(window);
+    let start = Instant::now();
+    loop {
+        progress.for_each(|tick| {
+            *recorded = Some(recorded.map_or(tick.step, |r| r.max(tick.step)));
+        })?;
+        if progress.port_counts().0 == 0
+            || sim.step() <= window
+            || recorded.is_some_and(|r| r >= needed)
+        {
+            return Ok(());
+        }
+        if start.elapsed() >= deadline {
+            tracing::warn!(
+                "step {}: the recorder is more than {window} steps behind (at {:?}); going on",
+                sim.step(),
+                recorded
+            );
+            return Ok(());
+        }
+        progress.wait_for_wakeup(DEADLINE_CHECK)?;
+    }
 }
 
 /// Lockstep start: wait (up to `start_timeout_s`) until every controlled

@@ -42,6 +42,10 @@ pub struct SimParams {
     /// Odometry slip: the wheels turn, the robot moves `factor` as far.
     #[serde(default)]
     pub slips: Vec<Slip>,
+    /// Lockstep: how many steps the recorder (if one runs) may lag behind
+    /// before the simulator waits for it, so that it never loses a message.
+    #[serde(default = "default_recorder_window")]
+    pub recorder_window_steps: u64,
     /// Replaces the URDF's camera detection values for every robot, e.g. to
     /// run Table 5.1 (1–5 m, 100°) on the P3-AT's ZED description.
     #[serde(default)]
@@ -151,6 +155,9 @@ fn default_deadline_ms() -> u64 {
 fn default_start_timeout_s() -> f64 {
     10.0
 }
+fn default_recorder_window() -> u64 {
+    8
+}
 
 impl Default for SimParams {
     fn default() -> Self {
@@ -165,6 +172,7 @@ impl Default for SimParams {
             camera_outages: Vec::new(),
             laser_faults: Vec::new(),
             slips: Vec::new(),
+            recorder_window_steps: default_recorder_window(),
             camera: None,
         }
     }

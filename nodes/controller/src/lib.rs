@@ -1,0 +1,25 @@
+//! The `controller` process (DESIGN §2): turns the pipeline's output of a tick into
+//! the robot's velocity command of that tick.
+//!
+//! Strategies, chosen by `strategy` in the parameters:
+//! - `flexible` (chapter 5, [`flexible`]): a follower tracks `{r}/reference` with
+//!   (5.21) in the safe region and the multi-objective law (5.31) near obstacles
+//!   and neighbours;
+//! - `path` ([`path`]): a leader drives a waypoint path with (4.11, 4.12) and the
+//!   obstacle avoidance of Algorithm 4.1.
+//!
+//! Libraries the other chapters share: [`constraints`] (the bounded constraint
+//! functions and potential of ALGORITHMS §2) and [`flexibility`] (Theorems 5.1 and
+//! 5.2, for `echelon check` and `echelon flexibility`). [`obstacle`] extracts the
+//! nearest laser point. Everything but [`node`] is pure (no IPC).
+
+pub mod constraints;
+pub mod flexibility;
+pub mod flexible;
+pub mod node;
+pub mod obstacle;
+pub mod params;
+pub mod path;
+
+pub use node::{ControllerError, run};
+pub use params::{ControllerParams, FlexibleParams, ParamsError, PathParams, StrategyKind};

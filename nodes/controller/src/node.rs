@@ -1,0 +1,405 @@
+//! The IPC glue of the `controller` process: ports, triggering, staleness, the
+//! stop contract, and the command and status of every tick.
+//!
+//! - `flexible`: triggered by `{r}/reference`; reads `{r}/leader_estimate`,
+//!   `{r}/scan` and `{r}/base` (published before the reference of the same tick).
+//! - `path`: triggered by `sim/clock`; reads `{r}/pose` and `{r}/scan`.
+//!
+//! Both publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
+//! trigger's time t_k (the simulator matches the command's stamp exactly; the
+//! status goes first so that it is recorded before the simulator's next step).
+//! Every input is judged on stamps: missing, or older than `input_timeout_s`
+//! before t_k, and the controller commands a stop with
+//! `StopReason::InputDeadlineMissed`. In real time a silent trigger does the same
+//! at each deadline. Every subscriber is opened before the `{r}/cmd` publisher: the
+//! lockstep simulator starts stepping when it sees that publisher.
+//!
+//! Inputs are sampled at the trigger as the newest message not newer than t_k
+//! (DESIGN §3); one newer message is held back for a later tick.
+
+use std::time::Duration;
+
+use interfaces::msg::{
+    BaseCommand, BaseState, ControlStatus, Header, LaserScan, LocalisationPose, Message,
+    RelativePoseEstimate, StopReason, Strategy,
+};
+use interfaces::robot_model::{BodyVelocity, VelocityLimits};
+use interfaces::runtime::{
+    Flow, LoopError, LoopExit, LoopSpec, Mode, Placement, Publication, Runtime, RuntimeError,
+    Subscription, Wake, age_ns,
+};
+use interfaces::topic::names;
+
+use crate::flexible::{FlexibleController, Law, ReferenceInput};
+use crate::obstacle::{Mask, mount_from_params, nearest_point};
+use crate::params::{ControllerParams, ParamsError, StrategyKind};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ControllerError {
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+}
+
+/// Runs the controller of `placement.robot` with the strategy of `params` until a
+/// signal or shutdown; in real time a last stop command is sent on the way out.
+pub fn run(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    params.validate()?;
+    for warning in params.warnings(&placement.robot.limits) {
+        tracing::warn!("{warning}");
+    }
+    match params.strategy {
+        StrategyKind::Flexible => run_flexible(rt, params, placement),
+        StrategyKind::Path => run_path(rt, params, placement),
+    }
+}
+
+/// `{r}/control_status` and `{r}/cmd`, opened in that order (cmd last).
+struct Outputs {
+    status: Publication<ControlStatus>,
+    cmd: Publication<BaseCommand>,
+    limits: VelocityLimits,
+    strategy: Strategy,
+    /// The last stop reason logged, to log transitions only (no allocation per tick).
+    logged: StopReason,
+}
+
+impl Outputs {
+    fn open(rt: &Runtime, placement: &Placement, strategy: Strategy) -> Result<Self, RuntimeError> {
+        let robot = placement.robot.name.as_str();
+        let status = rt.publish(&names::CONTROL_STATUS.of(robot))?;
+        let cmd = rt.publish(&names::CMD.of(robot))?;
+        Ok(Self {
+            status,
+            cmd,
+            limits: placement.robot.limits,
+            strategy,
+            logged: StopReason::NotStopped,
+        })
+    }
+
+    fn status(&self, stamp_ns: u64) -> ControlStatus {
+        ControlStatus::new(Header::new(stamp_ns), self.strategy)
+    }
+
+    /// Saturates `velocity` to the limits, flags it in `status`, publishes both.
+    fn send(
+        &mut self,
+        stamp_ns: u64,
+        velocity: BodyVelocity,
+        mut status: ControlStatus,
+    ) -> Result<(), RuntimeError> {
+        let command = self.limits.saturate(velocity);
+        status.set_saturated(command != velocity);
+        let reason = status.stop_reason().unwrap_or(StopReason::NotStopped);
+        if reason != self.logged {
+            if reason == StopReason::NotStopped {
+                tracing::info!("controlling again (t = {:.3} s)", stamp_ns as f64 * 1e-9);
+            } else {
+                tracing::warn!("stopping: {reason:?} (t = {:.3} s)", stamp_ns as f64 * 1e-9);
+            }
+            self.logged = reason;
+        }
+        self.status.publish(&status)?;
+        self.cmd
+            .publish(&BaseCommand::new(Header::new(stamp_ns), command))?;
+        Ok(())
+    }
+
+    /// A stop for `reason`, with whatever `status` already says.
+    fn stop(
+        &mut self,
+        stamp_ns: u64,
+        reason: StopReason,
+        mut status: ControlStatus,
+    ) -> Result<(), RuntimeError> {
+        status.set_stop_reason(reason);
+        self.send(stamp_ns, BodyVelocity::default(), status)
+    }
+}
+
+/// One input sampled at the ticks: the newest message not newer than the tick, and
+/// the newest newer one held back (real time: it may arrive before its tick).
+struct Sampler<T> {
+    current: Option<T>,
+    pending: Option<T>,
+}
+
+impl<T: Message + std::fmt::Debug> Sampler<T> {
+    fn new() -> Self {
+        Self {
+            current: None,
+            pending: None,
+        }
+    }
+
+    fn offer(&mut self, m: &T, t_ns: u64) {
+        let stamp = m.header().stamp_ns;
+        let newer = |slot: &Option<T>| slot.as_ref().is_none_or(|c| stamp >= c.header().stamp_ns);
+        if stamp <= t_ns {
+            if newer(&self.current) {
+                self.current = Some(*m);
+            }
+        } else if newer(&self.pending) {
+            self.pending = Some(*m);
+        }
+    }
+
+    /// Drains `sub` and returns the sample for tick `t_ns`, if any.
+    fn sample(&mut self, sub: &Subscription<T>, t_ns: u64) -> Result<Option<&T>, RuntimeError> {
+        if let Some(p) = self.pending.take() {
+            self.offer(&p, t_ns);
+        }
+        sub.for_each(|m| self.offer(m, t_ns))?;
+        Ok(self.current.as_ref())
+    }
+}
+
+fn loop_error(e: LoopError<RuntimeError>) -> ControllerError {
+    match e {
+        LoopError::Runtime(e) | LoopError::Node(e) => ControllerError::Runtime(e),
+    }
+}
+
+/// `stamp` is usable at `now`: present and at most `timeout_ns` old.
+fn fresh(now_ns: u64, stamp_ns: Option<u64>, timeout_ns: u64) -> bool {
+    stamp_ns.is_some_and(|s| age_ns(now_ns, s) <= timeout_ns)
+}
+
+fn finite(v: BodyVelocity) -> bool {
+    v.v_mps.is_finite() && v.omega_radps.is_finite()
+}
+
+/// The last word on the way out, in real time: a stop stamped now. In lockstep the
+/// simulator stops a robot without a command by itself, and an extra command
+/// (with a stamp already answered) would only make the recording's tail depend on
+/// shutdown timing.
+fn final_stop(rt: &Runtime, out: &mut Outputs) {
+    if rt.mode() != Mode::Realtime {
+        return;
+    }
+    let now = rt.now_ns();
+    if let Err(e) = out.stop(now, StopReason::Shutdown, out.status(now)) {
+        tracing::warn!("could not send the final stop: {e}");
+    }
+}
+
+fn run_flexible(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    let fp = params.flexible_params();
+    let config = fp.config()?;
+    let mut controller = FlexibleController::new(config);
+    let robot = placement.robot.name.as_str();
+    let reference = rt.subscribe(&names::REFERENCE.of(robot))?;
+    let estimate = rt.subscribe(&names::LEADER_ESTIMATE.of(robot))?;
+    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    let base = rt.subscribe(&names::BASE.of(robot))?;
+    let mut out = Outputs::open(rt, placement, Strategy::Flexible)?;
+    rt.ready();
+
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mount = mount_from_params(params.laser_mount);
+    // The leader's own radius (it is the robot being masked), plus the margin.
+    let mask_radius = placement
+        .leader
+        .as_ref()
+        .map_or(placement.robot.radius_m, |l| l.radius_m)
+        + fp.mask_margin_m;
+    let mut base_in: Sampler<BaseState> = Sampler::new();
+    let mut estimate_in: Sampler<RelativePoseEstimate> = Sampler::new();
+    // Scans are 6 KB: sampled in a buffer allocated once.
+    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
+    tracing::info!(
+        "flexible controller for {robot}: triggered by {}, stop after {} s of stale input",
+        reference.topic(),
+        params.input_timeout_s
+    );
+
+    let spec = LoopSpec::new().input_with_deadline(reference.listener(), timeout);
+    let exit = rt
+        .run_loop(spec, |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    let Some(r) = reference.latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    let t = r.header.stamp_ns;
+                    rt.clock().observe(t);
+                    let b = base_in.sample(&base, t)?.copied();
+                    let e = estimate_in.sample(&estimate, t)?.copied();
+                    let mut status = out.status(t);
+                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+                        && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns)
+                        && fresh(t, e.map(|e| e.header.stamp_ns), timeout_ns);
+                    let scan_now = scan_in.sample(&scan, t)?;
+                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+                    let (Some(b), Some(e), Some(scan_now), true) =
+                        (b, e, scan_now, inputs_fresh && scan_fresh)
+                    else {
+                        controller.reset();
+                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
+                        return Ok(Flow::Continue);
+                    };
+                    // The leader, as far as the estimate of this tick knows it; its
+                    // laser points are not obstacles.
+                    let leader =
+                        (e.is_valid() && e.pose.is_finite()).then_some([e.pose.x, e.pose.y]);
+                    let mask = [Mask {
+                        center: leader.unwrap_or([0.0, 0.0]),
+                        radius_m: mask_radius,
+                    }];
+                    let masks = if leader.is_some() { &mask[..] } else { &[] };
+                    let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, masks);
+                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+                    if b.estop() {
+                        controller.reset();
+                        out.stop(t, StopReason::EmergencyStop, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    let leader_slot = [leader.unwrap_or([0.0, 0.0])];
+                    let neighbours = if leader.is_some() {
+                        &leader_slot[..]
+                    } else {
+                        &[]
+                    };
+                    let constraints =
+                        controller.constraints(obstacle.map(|o| o.position), neighbours);
+                    status.set_constraints(Some((constraints.g, constraints.w)));
+                    status.set_region(constraints.zone().region());
+                    if !r.is_valid() {
+                        controller.reset();
+                        out.stop(t, StopReason::NoReference, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    let input = ReferenceInput {
+                        pose: r.pose,
+                        v_mps: r.v_mps,
+                        omega_radps: r.omega_radps,
+                    };
+                    let inputs_finite = r.pose.is_finite()
+                        && r.v_mps.is_finite()
+                        && r.omega_radps.is_finite()
+                        && b.odom.is_finite();
+                    if !inputs_finite {
+                        controller.reset();
+                        out.stop(t, StopReason::NonFinite, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    let step = controller.step(t, &input, b.odom, constraints);
+                    if step.law == Law::Stop {
+                        out.stop(t, StopReason::Infeasible, status)?;
+                    } else if !finite(step.velocity) {
+                        controller.reset();
+                        out.stop(t, StopReason::NonFinite, status)?;
+                    } else {
+                        out.send(t, step.velocity, status)?;
+                    }
+                }
+                Wake::DeadlineMissed(_) => {
+                    // Real time only: the reference went silent.
+                    controller.reset();
+                    let now = rt.now_ns();
+                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                }
+                Wake::Interval => {}
+            }
+            Ok::<_, RuntimeError>(Flow::Continue)
+        })
+        .map_err(loop_error)?;
+    final_stop(rt, &mut out);
+    Ok(exit)
+}
+
+fn run_path(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    let pp = params.path.clone().ok_or(ParamsError::MissingPath)?;
+    let mut follower = pp.follower()?;
+    let robot = placement.robot.name.as_str();
+    let clock = rt.subscribe(&names::CLOCK.name())?;
+    let pose = rt.subscribe(&names::POSE.of(robot))?;
+    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    let mut out = Outputs::open(rt, placement, Strategy::Path)?;
+    rt.ready();
+
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mount = mount_from_params(params.laser_mount);
+    let omega_max = placement.robot.limits.omega_max_radps;
+    let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
+    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
+    let mut last_tick_ns: Option<u64> = None;
+    tracing::info!(
+        "path controller for {robot}: {:.1} m at {} m/s through {} waypoints",
+        follower.path().length(),
+        pp.cruise_speed_mps,
+        pp.waypoints.len()
+    );
+
+    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
+    let exit = rt
+        .run_loop(spec, |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    let Some(tick) = clock.latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    let t = tick.header.stamp_ns;
+                    rt.clock().observe(t);
+                    // Ts for the virtual target: the tick's period, else the stamp step.
+                    let dt_s = match (tick.period_ns, last_tick_ns) {
+                        (p, _) if p > 0 => p as f64 * 1e-9,
+                        (_, Some(prev)) if t > prev => (t - prev) as f64 * 1e-9,
+                        _ => 0.0,
+                    };
+                    last_tick_ns = Some(t);
+                    let p = pose_in.sample(&pose, t)?.copied();
+                    let mut status = out.status(t);
+                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+                        && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns);
+                    let scan_now = scan_in.sample(&scan, t)?;
+                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+                    let (Some(p), Some(scan_now), true) = (p, scan_now, inputs_fresh && scan_fresh)
+                    else {
+                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
+                        return Ok(Flow::Continue);
+                    };
+                    let obstacle = nearest_point(scan_now, &mount, pp.sensing_range_m, &[]);
+                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+                    if !p.pose.is_finite() {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    let step = follower.step(&p.pose, obstacle.as_ref(), dt_s, omega_max);
+                    if step.finished {
+                        // The path is done: stand (the plan says stop).
+                        out.stop(t, StopReason::Commanded, status)?;
+                    } else if !finite(step.velocity) {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                    } else {
+                        out.send(t, step.velocity, status)?;
+                    }
+                }
+                Wake::DeadlineMissed(_) => {
+                    let now = rt.now_ns();
+                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                }
+                Wake::Interval => {}
+            }
+            Ok::<_, RuntimeError>(Flow::Continue)
+        })
+        .map_err(loop_error)?;
+    final_stop(rt, &mut out);
+    Ok(exit)
+}

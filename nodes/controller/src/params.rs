@@ -1,0 +1,520 @@
+//! The controller's parameters: one table per process, `strategy` choosing the law,
+//! and one optional sub-table per strategy (`[flexible]`, `[path]`).
+//!
+//! Defaults live in the `Default` impls (and [`defaults`] for the top level), nowhere
+//! else: Table 5.1 for `flexible`; Table 4.1 for the path-following and avoidance
+//! gains of `path`, except where noted.
+
+use interfaces::robot_model::VelocityLimits;
+use serde::{Deserialize, Serialize};
+
+use crate::constraints::{ConstraintError, Potential, Separation};
+use crate::flexible::{FlexibleConfig, MultiObjectiveGains, TrackingGains};
+use crate::path::{AvoidanceGains, FollowingGains, Path, PathError, PathFollower};
+
+/// The control law a process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StrategyKind {
+    /// Chapter 5: a follower tracking `{r}/reference`, (5.21) and (5.31).
+    Flexible,
+    /// A leader driving a waypoint path, (4.11, 4.12) with Algorithm 4.1.
+    Path,
+}
+
+impl StrategyKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            StrategyKind::Flexible => "flexible",
+            StrategyKind::Path => "path",
+        }
+    }
+}
+
+/// The top-level defaults.
+pub mod defaults {
+    /// Inputs older than this (stack time) are stale: the controller stops. Three
+    /// ticks of 33.3 ms.
+    pub fn input_timeout_s() -> f64 {
+        0.1
+    }
+
+    /// The Hokuyo on the P3-AT's top plate: x = 0.13 m, y = 0, yaw 0°
+    /// (robots/p3at.urdf).
+    pub fn laser_mount() -> [f64; 3] {
+        [0.13, 0.0, 0.0]
+    }
+}
+
+/// `params` of a `controller` process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerParams {
+    pub strategy: StrategyKind,
+    /// Staleness bound of every input, judged on stamps (stack time), s.
+    #[serde(default = "defaults::input_timeout_s")]
+    pub input_timeout_s: f64,
+    /// The laser's pose on the base, `[x_m, y_m, yaw_deg]`.
+    #[serde(default = "defaults::laser_mount")]
+    pub laser_mount: [f64; 3],
+    /// Parameters of `strategy = "flexible"` (all optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub flexible: Option<FlexibleParams>,
+    /// Parameters of `strategy = "path"` (its waypoints are required).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathParams>,
+}
+
+/// `[flexible]`: Table 5.1 by default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FlexibleParams {
+    /// ζ ∈ (0, 1) of (5.21).
+    pub zeta: f64,
+    /// b > 0 of (5.21).
+    pub b: f64,
+    /// ρ > 0 of (5.31).
+    pub rho: f64,
+    /// k_f > 0 of (5.31).
+    pub k_f: f64,
+    /// l > 0 (m): ω = u_y / l.
+    pub l_m: f64,
+    /// γ > 0 of (5.25).
+    pub gamma: f64,
+    /// α > 0 of (5.25).
+    pub alpha: f64,
+    pub r_o_m: f64,
+    pub delta_o_m: f64,
+    /// 0 makes W_o a step (the ablation of Fig. 3.7).
+    pub mu_o_m: f64,
+    pub r_n_m: f64,
+    pub delta_n_m: f64,
+    pub mu_n_m: f64,
+    /// R_s (m): obstacle points beyond are ignored, and a virtual one sits here.
+    pub sensing_range_m: f64,
+    /// Laser points within the known robot's radius plus this (m) of its estimated
+    /// position are not obstacles.
+    pub mask_margin_m: f64,
+    /// ᶠp̂̇_r differences two references at most this far apart (s); otherwise it is
+    /// the reference's own feed-forward.
+    pub max_reference_gap_s: f64,
+}
+
+impl Default for FlexibleParams {
+    fn default() -> Self {
+        Self {
+            zeta: 0.9,
+            b: 1.0,
+            rho: 2.0,
+            k_f: 0.8,
+            l_m: 1.0,
+            gamma: 1.0,
+            alpha: 1.0,
+            r_o_m: 0.5,
+            delta_o_m: 0.3,
+            mu_o_m: 0.2,
+            r_n_m: 0.5,
+            delta_n_m: 0.3,
+            mu_n_m: 0.2,
+            sensing_range_m: 3.0,
+            mask_margin_m: 0.2,
+            max_reference_gap_s: 0.1,
+        }
+    }
+}
+
+/// `[path]`: the waypoints and the gains of (4.11, 4.12) and Algorithm 4.1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PathParams {
+    /// `[[x, y], ...]` in `{g}` (m), at least 2.
+    pub waypoints: Vec<[f64; 2]>,
+    /// v_follow (m/s): the leader's cruise speed (ch5: 0.4, 64 m in 160 s).
+    pub cruise_speed_mps: f64,
+    /// Corners are rounded with arcs of this radius (m); 0 keeps them sharp. 1 m keeps
+    /// the Table 5.1 formation within its flexibility (|c| ≤ 4 at 0.4 m/s).
+    pub corner_radius_m: f64,
+    /// Done when the target is at the end and the robot within this of it along the
+    /// path (m).
+    pub goal_tolerance_m: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub gamma: f64,
+    pub theta_delta_deg: f64,
+    pub beta_delta: f64,
+    /// ρ_o,safe (m).
+    pub rho_safe_m: f64,
+    /// ρ_o,sen (m).
+    pub rho_sen_m: f64,
+    pub beta_ao: f64,
+    /// k_αo: 0.7, not Table 4.1's 1, so that k_αo ≤ ω̄/G_αo holds for the P3-AT
+    /// (≤ 0.754 with ω̄ = 5.236 rad/s).
+    pub k_ao: f64,
+    pub alpha_od_deg: f64,
+    pub v_avoid_mps: f64,
+    /// The nearest obstacle is looked for (and reported) within this range (m).
+    pub sensing_range_m: f64,
+}
+
+impl Default for PathParams {
+    fn default() -> Self {
+        Self {
+            waypoints: Vec::new(),
+            cruise_speed_mps: 0.4,
+            corner_radius_m: 1.0,
+            goal_tolerance_m: 0.1,
+            k1: 1.0,
+            k2: 1.0,
+            gamma: 1.0,
+            theta_delta_deg: 60.0,
+            beta_delta: 1.0,
+            rho_safe_m: 0.5,
+            rho_sen_m: 0.8,
+            beta_ao: 6.0,
+            k_ao: 0.7,
+            alpha_od_deg: 99.0,
+            v_avoid_mps: 0.3,
+            sensing_range_m: 3.0,
+        }
+    }
+}
+
+/// Parameters that cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamsError {
+    #[error("{key}: {reason}")]
+    Invalid { key: &'static str, reason: String },
+    #[error("{key}: {source}")]
+    Constraint {
+        key: &'static str,
+        source: ConstraintError,
+    },
+    #[error("path.waypoints: {0}")]
+    Path(#[from] PathError),
+    #[error("strategy = \"{strategy}\" does not use a [{table}] table")]
+    UnusedTable {
+        strategy: &'static str,
+        table: &'static str,
+    },
+    #[error("strategy = \"path\" needs a [path] table with its waypoints")]
+    MissingPath,
+}
+
+/// `Err` unless `ok`, naming the key and the rule.
+fn require(ok: bool, key: &'static str, rule: &str, value: f64) -> Result<(), ParamsError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ParamsError::Invalid {
+            key,
+            reason: format!("must be {rule}, got {value}"),
+        })
+    }
+}
+
+fn positive(key: &'static str, value: f64) -> Result<(), ParamsError> {
+    require(
+        value.is_finite() && value > 0.0,
+        key,
+        "finite and > 0",
+        value,
+    )
+}
+
+fn non_negative(key: &'static str, value: f64) -> Result<(), ParamsError> {
+    require(
+        value.is_finite() && value >= 0.0,
+        key,
+        "finite and ≥ 0",
+        value,
+    )
+}
+
+impl ControllerParams {
+    /// Checks everything that can be checked without the robot: ranges, the path,
+    /// and that only the chosen strategy's table is given.
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        positive("input_timeout_s", self.input_timeout_s)?;
+        for (i, v) in self.laser_mount.iter().enumerate() {
+            const KEYS: [&str; 3] = ["laser_mount[0]", "laser_mount[1]", "laser_mount[2]"];
+            require(v.is_finite(), KEYS[i], "finite", *v)?;
+        }
+        match self.strategy {
+            StrategyKind::Flexible => {
+                if self.path.is_some() {
+                    return Err(ParamsError::UnusedTable {
+                        strategy: "flexible",
+                        table: "path",
+                    });
+                }
+                self.flexible_params().config().map(|_| ())
+            }
+            StrategyKind::Path => {
+                if self.flexible.is_some() {
+                    return Err(ParamsError::UnusedTable {
+                        strategy: "path",
+                        table: "flexible",
+                    });
+                }
+                self.path
+                    .as_ref()
+                    .ok_or(ParamsError::MissingPath)?
+                    .follower()
+                    .map(|_| ())
+            }
+        }
+    }
+
+    /// The `[flexible]` table, or its defaults.
+    pub fn flexible_params(&self) -> FlexibleParams {
+        self.flexible.clone().unwrap_or_default()
+    }
+
+    /// Conditions of the thesis that depend on the robot's limits: broken ones are
+    /// warnings, not errors (ALGORITHMS §4: warn, do not reject, and saturate).
+    pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
+        match (&self.strategy, &self.path) {
+            (StrategyKind::Path, Some(p)) => p.warnings(limits),
+            _ => Vec::new(),
+        }
+    }
+}
+
+impl FlexibleParams {
+    /// The controller configuration these parameters describe.
+    pub fn config(&self) -> Result<FlexibleConfig, ParamsError> {
+        let zeta_ok = self.zeta > 0.0 && self.zeta < 1.0;
+        require(zeta_ok, "flexible.zeta", "in (0, 1)", self.zeta)?;
+        positive("flexible.b", self.b)?;
+        positive("flexible.rho", self.rho)?;
+        positive("flexible.k_f", self.k_f)?;
+        positive("flexible.l_m", self.l_m)?;
+        non_negative("flexible.mask_margin_m", self.mask_margin_m)?;
+        positive("flexible.max_reference_gap_s", self.max_reference_gap_s)?;
+        let potential =
+            Potential::new(self.gamma, self.alpha).map_err(|source| ParamsError::Constraint {
+                key: "flexible.gamma/alpha",
+                source,
+            })?;
+        let obstacle =
+            Separation::new(self.r_o_m, self.delta_o_m, self.mu_o_m).map_err(|source| {
+                ParamsError::Constraint {
+                    key: "flexible.r_o_m/delta_o_m/mu_o_m",
+                    source,
+                }
+            })?;
+        let neighbour =
+            Separation::new(self.r_n_m, self.delta_n_m, self.mu_n_m).map_err(|source| {
+                ParamsError::Constraint {
+                    key: "flexible.r_n_m/delta_n_m/mu_n_m",
+                    source,
+                }
+            })?;
+        require(
+            self.sensing_range_m.is_finite() && self.sensing_range_m >= obstacle.free_from_m(),
+            "flexible.sensing_range_m",
+            "finite and ≥ r_o_m + delta_o_m (a virtual obstacle there must have no effect)",
+            self.sensing_range_m,
+        )?;
+        Ok(FlexibleConfig {
+            tracking: TrackingGains {
+                zeta: self.zeta,
+                b: self.b,
+            },
+            multi: MultiObjectiveGains {
+                rho: self.rho,
+                k_f: self.k_f,
+                l_m: self.l_m,
+                potential,
+            },
+            obstacle,
+            neighbour,
+            sensing_range_m: self.sensing_range_m,
+            max_reference_gap_ns: (self.max_reference_gap_s * 1e9).round() as u64,
+        })
+    }
+}
+
+impl PathParams {
+    pub fn following_gains(&self) -> FollowingGains {
+        FollowingGains {
+            v_follow_mps: self.cruise_speed_mps,
+            k1: self.k1,
+            k2: self.k2,
+            gamma: self.gamma,
+            theta_delta_rad: self.theta_delta_deg.to_radians(),
+            beta_delta: self.beta_delta,
+        }
+    }
+
+    pub fn avoidance_gains(&self) -> AvoidanceGains {
+        AvoidanceGains {
+            rho_safe_m: self.rho_safe_m,
+            rho_sen_m: self.rho_sen_m,
+            beta_ao: self.beta_ao,
+            k_ao: self.k_ao,
+            alpha_od_rad: self.alpha_od_deg.to_radians(),
+            v_avoid_mps: self.v_avoid_mps,
+        }
+    }
+
+    /// The path (corners rounded).
+    pub fn path(&self) -> Result<Path, ParamsError> {
+        non_negative("path.corner_radius_m", self.corner_radius_m)?;
+        Ok(Path::new(&self.waypoints, self.corner_radius_m)?)
+    }
+
+    /// The path follower these parameters describe.
+    pub fn follower(&self) -> Result<PathFollower, ParamsError> {
+        let path = self.path()?;
+        positive("path.cruise_speed_mps", self.cruise_speed_mps)?;
+        positive("path.goal_tolerance_m", self.goal_tolerance_m)?;
+        positive("path.k1", self.k1)?;
+        positive("path.k2", self.k2)?;
+        positive("path.gamma", self.gamma)?;
+        positive("path.beta_delta", self.beta_delta)?;
+        let td = self.theta_delta_deg;
+        require(
+            td.is_finite() && td > 0.0 && td <= 90.0,
+            "path.theta_delta_deg",
+            "in (0, 90]",
+            td,
+        )?;
+        positive("path.rho_safe_m", self.rho_safe_m)?;
+        require(
+            self.rho_sen_m.is_finite() && self.rho_sen_m > self.rho_safe_m,
+            "path.rho_sen_m",
+            "finite and > rho_safe_m",
+            self.rho_sen_m,
+        )?;
+        require(
+            self.sensing_range_m.is_finite() && self.sensing_range_m >= self.rho_sen_m,
+            "path.sensing_range_m",
+            "finite and ≥ rho_sen_m",
+            self.sensing_range_m,
+        )?;
+        positive("path.beta_ao", self.beta_ao)?;
+        non_negative("path.k_ao", self.k_ao)?;
+        let od = self.alpha_od_deg;
+        require(
+            od.is_finite() && od > 0.0 && od <= 180.0,
+            "path.alpha_od_deg",
+            "in (0, 180]",
+            od,
+        )?;
+        non_negative("path.v_avoid_mps", self.v_avoid_mps)?;
+        Ok(PathFollower::new(
+            path,
+            self.following_gains(),
+            self.avoidance_gains(),
+            self.goal_tolerance_m,
+        ))
+    }
+
+    /// Conditions (4.13) and k_αo ≤ ω̄/G_αo against the robot's limits.
+    pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
+        let mut out = Vec::new();
+        let g = self.following_gains();
+        if g.v_follow_mps > limits.v_max_mps {
+            out.push(format!(
+                "path.cruise_speed_mps = {} exceeds v_max = {} m/s (4.13): the command saturates",
+                g.v_follow_mps, limits.v_max_mps
+            ));
+        }
+        if g.omega_bound() > limits.omega_max_radps {
+            out.push(format!(
+                "(4.13): k2 + θ_δ β_δ v + (2√3/9) γ v = {:.3} > ω_max = {:.3} rad/s: ω may saturate",
+                g.omega_bound(),
+                limits.omega_max_radps
+            ));
+        }
+        let a = self.avoidance_gains();
+        let k_max = limits.omega_max_radps / a.g_alpha_o();
+        if a.k_ao > k_max {
+            out.push(format!(
+                "Algorithm 4.1: k_ao = {} > ω_max/G_αo = {:.3}: the avoidance turn saturates",
+                a.k_ao, k_max
+            ));
+        }
+        if a.v_avoid_mps > limits.v_max_mps {
+            out.push(format!(
+                "path.v_avoid_mps = {} exceeds v_max = {} m/s",
+                a.v_avoid_mps, limits.v_max_mps
+            ));
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<ControllerParams, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    fn p3at() -> VelocityLimits {
+        VelocityLimits::new(-1.2, 1.2, 5.235988).unwrap()
+    }
+
+    #[test]
+    fn a_flexible_table_is_optional_and_defaults_to_table_5_1() {
+        let p = parse("strategy = 'flexible'").unwrap();
+        p.validate().unwrap();
+        let cfg = p.flexible_params().config().unwrap();
+        assert_eq!(cfg.tracking.zeta, 0.9);
+        assert_eq!(cfg.multi.rho, 2.0);
+        assert_eq!(cfg.multi.k_f, 0.8);
+        assert_eq!(cfg.obstacle, Separation::new(0.5, 0.3, 0.2).unwrap());
+        assert_eq!(p.laser_mount, [0.13, 0.0, 0.0]);
+        let p = parse("strategy = 'flexible'\n[flexible]\nrho = 1.0\nb = 3.0").unwrap();
+        p.validate().unwrap();
+        assert_eq!(p.flexible_params().b, 3.0);
+    }
+
+    #[test]
+    fn the_ch5_leader_path_parses_and_passes_its_conditions() {
+        let p = parse(
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0], [20, 0], [20, 24], [0, 24]]\ncruise_speed_mps = 0.4",
+        )
+        .unwrap();
+        p.validate().unwrap();
+        assert!(p.warnings(&p3at()).is_empty(), "{:?}", p.warnings(&p3at()));
+        // Table 4.1's k_αo = 1 and ω̄_f = 2.5: both conditions the thesis breaks.
+        let t41 =
+            parse("strategy = 'path'\n[path]\nwaypoints = [[0, 0], [1, 0]]\nk_ao = 1.0\nk2 = 2.0")
+                .unwrap();
+        let w = t41.warnings(&VelocityLimits::new(-1.0, 1.0, 2.5).unwrap());
+        assert_eq!(w.len(), 2, "{w:?}");
+    }
+
+    #[test]
+    fn what_cannot_run_is_refused() {
+        assert!(parse("strategy = 'flexible'\nspeed = 1").is_err());
+        assert!(parse("strategy = 'flexible'\n[flexible]\nrho_typo = 1").is_err());
+        assert!(parse("strategy = 'orbit'").is_err());
+        assert!(parse("input_timeout_s = 1.0").is_err()); // strategy is required
+        let cases = [
+            "strategy = 'path'",
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0]]",
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0], [0, 0]]",
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0], [1, 0]]\nrho_sen_m = 0.4",
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0], [1, 0]]\n[flexible]\nrho = 1.0",
+            "strategy = 'flexible'\n[path]\nwaypoints = [[0, 0], [1, 0]]",
+            "strategy = 'flexible'\n[flexible]\nzeta = 1.0",
+            "strategy = 'flexible'\n[flexible]\nmu_o_m = 0.5",
+            "strategy = 'flexible'\n[flexible]\nsensing_range_m = 0.7",
+            "strategy = 'flexible'\ninput_timeout_s = 0.0",
+        ];
+        for text in cases {
+            let p = parse(text).unwrap();
+            assert!(p.validate().is_err(), "accepted: {text}");
+        }
+        let e = parse("strategy = 'flexible'\n[flexible]\nzeta = 1.5")
+            .unwrap()
+            .validate()
+            .unwrap_err();
+        assert!(e.to_string().contains("flexible.zeta"), "{e}");
+    }
+}

@@ -1,0 +1,116 @@
+//! The `reconstructor` process: `{r}/leader_estimate` + `{r}/base` → `{r}/leader_track`.
+//!
+//! Triggered by the estimate. The base samples are drained into [`Odometry`] on
+//! every wake (the base is an input too, so a lagging estimator cannot make the
+//! base queue overflow and lose motion); the estimate of stamp t_k takes the
+//! follower's motion up to t_k, steps the window, and the track goes out stamped
+//! t_k. In lockstep the base of t_k was published before the tick, so it is
+//! already queued when the estimate of t_k arrives.
+
+use interfaces::msg::LeaderTrack;
+use interfaces::runtime::{
+    Flow, LoopError, LoopExit, LoopSpec, Placement, Runtime, RuntimeError, Wake,
+};
+use interfaces::topic::names;
+
+use crate::{Odometry, Params, ParamsError, TrackWindow, WindowError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReconstructorError {
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Window(#[from] WindowError),
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+}
+
+/// The trigger's index in the loop spec (the base is input 1).
+const ESTIMATE: usize = 0;
+
+/// Runs the reconstructor for `placement.robot` until a signal or shutdown.
+pub fn run(
+    rt: &Runtime,
+    params: &Params,
+    placement: &Placement,
+) -> Result<LoopExit, ReconstructorError> {
+    params.validate()?;
+    let robot = placement.robot.name.as_str();
+    let estimates = rt.subscribe(&names::LEADER_ESTIMATE.of(robot))?;
+    let base = rt.subscribe(&names::BASE.of(robot))?;
+    let mut output = rt.publish(&names::LEADER_TRACK.of(robot))?;
+
+    // Everything the loop touches is allocated here.
+    let mut window = TrackWindow::new(params.window_poses, params.min_spacing_m)?;
+    let mut odometry = Odometry::new(placement.robot.drive, params.max_odometry_gap_ns());
+    let mut message = Box::new(LeaderTrack::empty());
+    let mut last_stamp: Option<u64> = None;
+    let mut motion_known = true;
+    let mut skipped_stamps: u64 = 0;
+
+    rt.ready();
+    tracing::info!(
+        "reconstructing {}'s leader track: k_w = {}, min spacing {} m",
+        robot,
+        params.window_poses,
+        params.min_spacing_m
+    );
+    let spec = LoopSpec::new()
+        .input(estimates.listener())
+        .input(base.listener());
+    let exit = rt
+        .run_loop(spec, |wake| {
+            base.for_each(|b| {
+                odometry.push(b.header.stamp_ns, b.wheel_speeds);
+            })?;
+            if wake != Wake::Input(ESTIMATE) {
+                return Ok(Flow::Continue);
+            }
+            let mut failure = None;
+            estimates.for_each(|estimate| {
+                let stamp = estimate.header.stamp_ns;
+                if last_stamp.is_some_and(|last| stamp <= last) {
+                    skipped_stamps += 1;
+                    if skipped_stamps == 1 {
+                        tracing::warn!(
+                            "leader estimate stamped {stamp} ns is not newer than the last ({} ns): skipped",
+                            last_stamp.unwrap_or(0)
+                        );
+                    }
+                    return;
+                }
+                last_stamp = Some(stamp);
+                let motion = odometry.take_until(stamp);
+                let pose = estimate.is_valid().then_some(&estimate.pose);
+                let outcome = window.step(stamp, motion.as_ref(), pose);
+                // Logged on transitions only (a silent base would otherwise warn
+                // every tick); the start, with nothing to clear, is no transition.
+                match (motion.is_some(), motion_known) {
+                    (false, true) if outcome.cleared => {
+                        motion_known = false;
+                        tracing::warn!(
+                            "{robot}/base: the follower's motion up to t = {stamp} ns is unknown (gap or silence > {} ms): leader track cleared",
+                            params.max_odometry_gap_ms
+                        );
+                    }
+                    (true, false) => {
+                        motion_known = true;
+                        tracing::info!("{robot}/base is back: the leader track is re-expressed again");
+                    }
+                    _ => {}
+                }
+                window.fill_message(stamp, &mut message);
+                if let Err(e) = output.publish(&message) {
+                    failure = Some(e);
+                }
+            })?;
+            match failure {
+                Some(e) => Err(e),
+                None => Ok(Flow::Continue),
+            }
+        })
+        .map_err(|e| match e {
+            LoopError::Runtime(e) | LoopError::Node(e) => ReconstructorError::Runtime(e),
+        })?;
+    Ok(exit)
+}

@@ -1,0 +1,222 @@
+//! The reconstructor process over real iceoryx2: one track per estimate, stamped
+//! like it, paired with the base of the same stamp, equal to the true track; and
+//! a steady-state loop that allocates nothing beyond iceoryx2's one allocation per
+//! sent sample (see tests/spine.rs of the workspace).
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use interfaces::geometry::{Pose2, angle_diff};
+use interfaces::msg::{BaseState, Header, LeaderTrack, RelativePoseEstimate};
+use interfaces::robot_model::{
+    BodyVelocity, DiffDrive, VelocityLimits, WheelSpeeds, diff_drive_step,
+};
+use interfaces::runtime::{
+    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
+};
+use interfaces::topic::names;
+use reconstructor::Params;
+
+// --- allocation counting, opted in per thread ---------------------------------------
+
+struct Counting;
+static COUNTED: AtomicU64 = AtomicU64::new(0);
+thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
+fn note() {
+    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
+        COUNTED.fetch_add(1, Ordering::SeqCst);
+    }
+}
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+// --- harness -------------------------------------------------------------------------
+
+struct TestDomain(Domain);
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        let _ = self.0.remove_resources();
+    }
+}
+fn unique_domain(tag: &str) -> TestDomain {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
+}
+fn runtime(domain: &Domain, name: &str) -> Runtime {
+    Runtime::start(RuntimeConfig {
+        name: name.to_owned(),
+        domain: domain.clone(),
+        mode: Mode::Lockstep,
+        realtime: RealtimeSettings::default(),
+    })
+    .unwrap()
+}
+fn robot(name: &str, track_m: f64) -> RobotInfo {
+    RobotInfo {
+        name: name.to_owned(),
+        drive: DiffDrive::new(track_m).unwrap(),
+        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
+        radius_m: 0.35,
+    }
+}
+const TIMEOUT: Duration = Duration::from_secs(10);
+const TS_NS: u64 = 33_333_333;
+
+fn wait_until(mut f: impl FnMut() -> bool) -> bool {
+    let end = Instant::now() + TIMEOUT;
+    while Instant::now() < end {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    false
+}
+
+#[test]
+fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
+    let domain = unique_domain("recon");
+    let follower_drive = DiffDrive::new(0.38).unwrap();
+    let placement = Placement {
+        robot: robot("f1", 0.38),
+        leader: Some(robot("leader", 0.5)),
+        seed: 7,
+    };
+    let params = Params {
+        window_poses: 100,
+        ..Params::default()
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let node_domain = domain.0.clone();
+    let node = std::thread::spawn(move || {
+        let rt = runtime(&node_domain, "f1/reconstructor");
+        tx.send(rt.shutdown_handle()).unwrap();
+        COUNT.with(|c| c.set(true));
+        reconstructor::node::run(&rt, &params, &placement).unwrap()
+    });
+    let shutdown = rx.recv().unwrap();
+    let rt = runtime(&domain.0, "driver");
+    let mut base = rt.publish(&names::BASE.of("f1")).unwrap();
+    let mut estimate = rt.publish(&names::LEADER_ESTIMATE.of("f1")).unwrap();
+    let tracks = rt.subscribe(&names::LEADER_TRACK.of("f1")).unwrap();
+    assert!(
+        wait_until(|| tracks.port_counts().0 == 1),
+        "the node never opened its output"
+    );
+
+    // The truth: a leader and a follower driving known wheel speeds.
+    let ts = TS_NS as f64 * 1e-9;
+    let mut leader = Pose2::new(1.5, 0.2, 0.1);
+    let mut follower = Pose2::new(0.0, 0.0, 0.0);
+    let mut leader_history = Vec::new();
+    let steps = 700;
+    let (mut before, mut after) = (0, 0);
+    let mut received = 0;
+    for k in 0..steps as u64 {
+        let t = k * TS_NS;
+        let uf = if k == 0 {
+            WheelSpeeds::default()
+        } else {
+            follower_drive.wheels_from_body(BodyVelocity {
+                v_mps: 0.3,
+                omega_radps: 0.5 * (k as f64 * 0.02).sin(),
+            })
+        };
+        if k > 0 {
+            let ul = BodyVelocity {
+                v_mps: 0.3,
+                omega_radps: 0.4 * (k as f64 * 0.015).cos(),
+            };
+            leader = interfaces::robot_model::unicycle_step(&leader, ul, ts);
+            follower = diff_drive_step(&follower, &follower_drive, uf, WheelSpeeds::default(), ts);
+        }
+        leader_history.push(leader);
+        // Lockstep order: base first, then the estimate that triggers the node.
+        base.publish(&BaseState::new(
+            Header::new(t),
+            uf,
+            Pose2::IDENTITY,
+            BodyVelocity::default(),
+        ))
+        .unwrap();
+        let mut e = RelativePoseEstimate::new(
+            Header::new(t),
+            follower.between(&leader),
+            [[0.0; 3]; 3],
+            1.0,
+            1,
+        );
+        // A detection-less, uninitialised stretch: re-expressed, not appended.
+        e.set_valid(!(300..320).contains(&k));
+        if k == 100 {
+            before = COUNTED.load(Ordering::SeqCst);
+        }
+        estimate.publish(&e).unwrap();
+        let mut got: Option<Box<LeaderTrack>> = None;
+        assert!(
+            wait_until(|| {
+                tracks
+                    .for_each(|m| {
+                        assert!(got.is_none(), "two tracks for one estimate");
+                        got = Some(Box::new(*m));
+                    })
+                    .unwrap();
+                got.is_some()
+            }),
+            "no track for step {k}"
+        );
+        if k == steps as u64 - 1 {
+            after = COUNTED.load(Ordering::SeqCst);
+        }
+        let track = got.unwrap();
+        received += 1;
+        assert_eq!(track.header.stamp_ns, t, "stamped like the estimate");
+        assert!(track.len() <= 100);
+        for (stamp, pose) in track.iter() {
+            let j = (stamp / TS_NS) as usize;
+            assert!(!(300..320).contains(&j));
+            let want = follower.between(&leader_history[j]);
+            assert!(
+                (pose.x - want.x).abs() < 1e-9
+                    && (pose.y - want.y).abs() < 1e-9
+                    && angle_diff(pose.theta, want.theta).abs() < 1e-9,
+                "step {k}, pose of step {j}: {pose:?} != {want:?}"
+            );
+        }
+        if k >= 120 && !(300..420).contains(&k) {
+            assert_eq!(track.len(), 100, "full window at step {k}");
+        }
+    }
+    shutdown.request();
+    node.join().unwrap();
+    assert_eq!(received, steps);
+    let published = steps as u64 - 100;
+    let allocations = after - before;
+    eprintln!("{allocations} allocations in {published} steps");
+    assert!(
+        allocations <= published,
+        "the reconstructor allocated {allocations} times in {published} steps (iceoryx2 makes one per sent sample)"
+    );
+}

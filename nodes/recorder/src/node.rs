@@ -1,0 +1,321 @@
+//! The IPC glue of the recorder: one subscriber per topic, the lockstep ordering
+//! and flow control, and finishing the file on the way out.
+//!
+//! Lockstep: every drained message waits in its topic's queue; when tick k + L of
+//! `sim/clock` has arrived (L = `commit_lag_ticks`), every queue is drained once
+//! more and tick k is written (see `sequencer`), then `recorder/progress` carries
+//! tick k. The simulator holds its next step while the recorder is more than its
+//! window behind, so no subscriber queue overflows and nothing is lost. Real time:
+//! every message is written as soon as it is drained, logged at the monotonic now,
+//! and the file is flushed every `flush_interval_ms` even when the stack is quiet.
+//!
+//! On SIGINT/SIGTERM (or any error): drain every queue, write everything, finish
+//! the file (summary and index), sync it.
+
+use std::cell::RefCell;
+use std::fmt::Debug;
+use std::fs::File;
+use std::io::BufWriter;
+use std::time::Duration;
+
+use interfaces::msg::Tick;
+use interfaces::runtime::{
+    Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, Runtime, RuntimeError, Subscription,
+    Wake,
+};
+use interfaces::topic::{TopicName, names};
+
+use crate::{
+    ParamsError, RecordError, Recordable, RecordedTopic, RecorderParams, Recording, RecordingSetup,
+    Sequencer, Staging, TfSource, TopicList, TopicQueue,
+};
+
+type Sink = BufWriter<File>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Runtime(#[from] RuntimeError),
+    #[error("recording: {0}")]
+    Record(#[from] RecordError),
+    #[error("nothing to record: the topic list is empty")]
+    NoTopics,
+    #[error("lockstep recording needs sim/clock in the topic list: its ticks order the file")]
+    NoClock,
+}
+
+/// One subscribed topic: its subscriber and the messages waiting to be written.
+/// The queue sits in a `RefCell` because the event loop borrows the subscriber's
+/// listener for as long as it runs, while the loop body fills and empties queues.
+struct Port<T: Recordable + Debug> {
+    subscription: Subscription<T>,
+    queue: RefCell<TopicQueue<T>>,
+    is_clock: bool,
+}
+
+/// A [`Port`] of any message type.
+trait AnyPort {
+    fn topic(&self) -> &str;
+    fn add_input<'a>(&'a self, spec: LoopSpec<'a>) -> LoopSpec<'a>;
+    /// Moves every arrived message into the queue; ticks also go to `sequencer`.
+    fn drain(&self, sequencer: &mut Sequencer) -> Result<usize, RuntimeError>;
+    fn front_stamp(&self) -> Option<u64>;
+    fn write_front(&self, rec: &mut Recording<Sink>, log_time_ns: u64) -> Result<(), RecordError>;
+    fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError>;
+    fn counts(&self) -> (u64, u64);
+}
+
+impl<T: Recordable + Debug> AnyPort for Port<T> {
+    fn topic(&self) -> &str {
+        self.subscription.topic()
+    }
+
+    fn add_input<'a>(&'a self, spec: LoopSpec<'a>) -> LoopSpec<'a> {
+        spec.input(self.subscription.listener())
+    }
+
+    fn drain(&self, sequencer: &mut Sequencer) -> Result<usize, RuntimeError> {
+        let mut queue = self.queue.borrow_mut();
+        self.subscription.for_each(|msg| {
+            if self.is_clock
+                && let Some(tick) = msg.as_tick()
+            {
+                sequencer.on_tick(tick);
+            }
+            queue.push(msg);
+        })
+    }
+
+    fn front_stamp(&self) -> Option<u64> {
+        Staging::<Sink>::front_stamp(&*self.queue.borrow())
+    }
+
+    fn write_front(&self, rec: &mut Recording<Sink>, log_time_ns: u64) -> Result<(), RecordError> {
+        self.queue.borrow_mut().write_front(rec, log_time_ns)
+    }
+
+    fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError> {
+        Staging::<Sink>::declare(&*self.queue.borrow(), rec)
+    }
+
+    fn counts(&self) -> (u64, u64) {
+        let q = self.queue.borrow();
+        (q.received(), q.lost())
+    }
+}
+
+/// A shared reference to a port as the sequencer's [`Staging`].
+struct Staged<'a>(&'a dyn AnyPort);
+
+impl Staging<Sink> for Staged<'_> {
+    fn topic(&self) -> &str {
+        self.0.topic()
+    }
+    fn front_stamp(&self) -> Option<u64> {
+        self.0.front_stamp()
+    }
+    fn write_front(
+        &mut self,
+        rec: &mut Recording<Sink>,
+        log_time_ns: u64,
+    ) -> Result<(), RecordError> {
+        self.0.write_front(rec, log_time_ns)
+    }
+    fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError> {
+        self.0.declare(rec)
+    }
+}
+
+fn open<T: Recordable + Debug>(
+    rt: &Runtime,
+    topic: &TopicName<T>,
+    params: &RecorderParams,
+) -> Result<Box<dyn AnyPort>, RuntimeError> {
+    let subscription = rt.subscribe_buffered(topic, params.subscriber_buffer)?;
+    Ok(Box::new(Port {
+        subscription,
+        queue: RefCell::new(TopicQueue::new(topic.as_str(), params.staging_capacity)),
+        is_clock: topic.as_str() == names::CLOCK.name().as_str(),
+    }))
+}
+
+fn open_topic(
+    rt: &Runtime,
+    topic: &RecordedTopic,
+    params: &RecorderParams,
+) -> Result<Box<dyn AnyPort>, RuntimeError> {
+    use RecordedTopic as T;
+    match topic {
+        T::Scan(r) => open(rt, &names::SCAN.of(r), params),
+        T::LeaderDetection(r) => open(rt, &names::LEADER_DETECTION.of(r), params),
+        T::Base(r) => open(rt, &names::BASE.of(r), params),
+        T::Cmd(r) => open(rt, &names::CMD.of(r), params),
+        T::Pose(r) => open(rt, &names::POSE.of(r), params),
+        T::LeaderEstimate(r) => open(rt, &names::LEADER_ESTIMATE.of(r), params),
+        T::LeaderTrack(r) => open(rt, &names::LEADER_TRACK.of(r), params),
+        T::Reference(r) => open(rt, &names::REFERENCE.of(r), params),
+        T::ControlStatus(r) => open(rt, &names::CONTROL_STATUS.of(r), params),
+        T::Clock => open(rt, &names::CLOCK.name(), params),
+        T::Truth => open(rt, &names::TRUTH.name(), params),
+        T::FleetReference => open(rt, &names::FLEET_REFERENCE.name(), params),
+    }
+}
+
+/// Records `topics` into `params.path` until SIGINT/SIGTERM, then finishes the
+/// file.
+///
+/// Subscribes every topic of `topics` (queues of `subscriber_buffer`); publishes
+/// `recorder/progress` (a copy of the newest tick written). Reports ready once
+/// the file exists and every port is open, so a simulator started `after` the
+/// recorder loses nothing. `setup.robots` must be in manifest order (robot i of
+/// `sim/truth` is `setup.robots[i]`).
+pub fn run(
+    rt: &Runtime,
+    params: &RecorderParams,
+    setup: RecordingSetup,
+    topics: &TopicList,
+) -> Result<LoopExit, RecorderError> {
+    params.validate()?;
+    let named = topics.by_name();
+    if named.is_empty() {
+        return Err(RecorderError::NoTopics);
+    }
+    let lockstep = rt.mode() == Mode::Lockstep;
+    if lockstep && !topics.contains(&RecordedTopic::Clock) {
+        return Err(RecorderError::NoClock);
+    }
+    let tf_source = if topics.contains(&RecordedTopic::Truth) {
+        TfSource::GroundTruth
+    } else {
+        TfSource::Localisation
+    };
+    let mut rec =
+        Recording::create_with(&params.path, &setup, &params.recording_options(tf_source))?;
+    let mut ports: Vec<Box<dyn AnyPort>> = Vec::with_capacity(named.len());
+    for (_, topic) in &named {
+        ports.push(open_topic(rt, topic, params)?);
+    }
+    for port in &ports {
+        port.declare(&mut rec)?;
+    }
+    let mut progress = rt.publish(&names::RECORDER_PROGRESS.name())?;
+    let mut sequencer = Sequencer::new(params.commit_lag_ticks);
+    rt.ready();
+    tracing::info!(
+        "recording {} topics to {} ({})",
+        ports.len(),
+        params.path.display(),
+        if lockstep { "lockstep" } else { "real time" }
+    );
+
+    // Allocated once: the sequencer's view of the ports.
+    let mut staged: Vec<Staged<'_>> = ports.iter().map(|p| Staged(p.as_ref())).collect();
+    let mut spec = LoopSpec::new();
+    for port in &ports {
+        spec = port.add_input(spec);
+    }
+    if !lockstep {
+        spec = spec.interval(Duration::from_millis(params.flush_interval_ms));
+    }
+    let looped = rt.run_loop(spec, |wake| {
+        match wake {
+            Wake::Input(i) => {
+                if let Some(port) = ports.get(i) {
+                    port.drain(&mut sequencer)?;
+                }
+                let written = if lockstep {
+                    if !sequencer.ready() {
+                        return Ok(Flow::Continue);
+                    }
+                    // Everything that has arrived takes part in this tick.
+                    for port in &ports {
+                        port.drain(&mut sequencer)?;
+                    }
+                    sequencer.commit_ready(&mut staged, &mut rec)?
+                } else {
+                    sequencer.write_now(&mut staged, &mut rec, rt.now_ns())?
+                };
+                if let Some(tick) = written {
+                    rt.clock().observe(tick.header.stamp_ns);
+                    publish_progress(&mut progress, &tick)?;
+                }
+            }
+            Wake::Interval => {
+                rec.flush_if_due(rt.now_ns())?;
+            }
+            Wake::DeadlineMissed(_) => {}
+        }
+        Ok::<_, RecorderError>(Flow::Continue)
+    });
+
+    // The last action, whatever ended the loop.
+    let finished = finish(
+        rt,
+        &ports,
+        &mut staged,
+        &mut sequencer,
+        rec,
+        lockstep,
+        &mut progress,
+    );
+    let exit = match looped {
+        Ok(exit) => exit,
+        Err(LoopError::Runtime(e)) => {
+            if let Err(f) = finished {
+                tracing::error!("could not finish the recording: {f}");
+            }
+            return Err(RecorderError::Runtime(e));
+        }
+        Err(LoopError::Node(e)) => {
+            if let Err(f) = finished {
+                tracing::error!("could not finish the recording: {f}");
+            }
+            return Err(e);
+        }
+    };
+    finished?;
+    Ok(exit)
+}
+
+fn publish_progress(progress: &mut Publication<Tick>, tick: &Tick) -> Result<(), RuntimeError> {
+    progress.publish(tick).map(|_| ())
+}
+
+/// Drains every port, writes everything still queued, finishes and syncs the file.
+fn finish(
+    rt: &Runtime,
+    ports: &[Box<dyn AnyPort>],
+    staged: &mut [Staged<'_>],
+    sequencer: &mut Sequencer,
+    mut rec: Recording<Sink>,
+    lockstep: bool,
+    progress: &mut Publication<Tick>,
+) -> Result<(), RecorderError> {
+    for port in ports {
+        port.drain(sequencer)?;
+    }
+    let last = if lockstep {
+        sequencer.commit_all(staged, &mut rec)?
+    } else {
+        sequencer.write_now(staged, &mut rec, rt.now_ns())?
+    };
+    if let Some(tick) = last {
+        // Best effort: the simulator has usually stopped by now.
+        let _ = publish_progress(progress, &tick);
+    }
+    let (received, lost) = ports
+        .iter()
+        .map(|p| p.counts())
+        .fold((0, 0), |(r, l), (pr, pl)| (r + pr, l + pl));
+    let stats = rec.finish_file()?;
+    tracing::info!(
+        "recorded {received} messages ({lost} lost, {} late) as {} MCAP messages in {} chunks, {:.3} s of log time",
+        sequencer.late(),
+        stats.messages,
+        stats.chunks,
+        stats.end_ns.saturating_sub(stats.start_ns) as f64 * 1e-9
+    );
+    Ok(())
+}

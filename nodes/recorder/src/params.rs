@@ -1,0 +1,121 @@
+//! The recorder's parameters (`[process.<name>.params]`), defaults in one place:
+//! [`RecorderParams::default`].
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{RecordingOptions, TfSource};
+
+/// How chunks are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CompressionKind {
+    /// zstd at its default level, on the recorder's own thread.
+    Zstd,
+    None,
+}
+
+/// Parameters of the recorder node. Every key is optional (the launcher sets
+/// `path` per run).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderParams {
+    /// The MCAP file to write. Its directory is created; an existing file is
+    /// replaced.
+    pub path: PathBuf,
+    pub compression: CompressionKind,
+    /// Target uncompressed chunk size, KiB (a flush also closes a chunk).
+    pub chunk_size_kib: u64,
+    /// Close the chunk and flush the file every this much stack time, ms: what a
+    /// crash can lose at most (DESIGN §8: one second).
+    pub flush_interval_ms: u64,
+    /// The leader-track view (up to 1024 poses) at most this often, ms of stack
+    /// time (0: every message). The raw channel keeps every message.
+    pub leader_track_view_interval_ms: u64,
+    /// Lockstep: tick k is written (and `recorder/progress` says k) once tick
+    /// k + this has arrived; 2 covers every stage on a command path (see
+    /// `sequencer`). The simulator's window must be larger than this.
+    pub commit_lag_ticks: usize,
+    /// Queue of each subscriber (at most the topics' `max_buffer`, 64).
+    pub subscriber_buffer: usize,
+    /// Messages per topic the recorder holds before its queue grows (lockstep:
+    /// at least the simulator's window + `commit_lag_ticks` + 1 ticks' worth).
+    pub staging_capacity: usize,
+}
+
+impl Default for RecorderParams {
+    fn default() -> Self {
+        RecorderParams {
+            path: PathBuf::from("recording.mcap"),
+            compression: CompressionKind::Zstd,
+            chunk_size_kib: 1024,
+            flush_interval_ms: 1000,
+            leader_track_view_interval_ms: 100,
+            commit_lag_ticks: 2,
+            subscriber_buffer: 64,
+            staging_capacity: 16,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ParamsError {
+    #[error("path must not be empty")]
+    EmptyPath,
+    #[error("{what} must be in [{min}, {max}], got {value}")]
+    Range {
+        what: &'static str,
+        value: u64,
+        min: u64,
+        max: u64,
+    },
+}
+
+fn check(what: &'static str, value: u64, min: u64, max: u64) -> Result<(), ParamsError> {
+    if (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(ParamsError::Range {
+            what,
+            value,
+            min,
+            max,
+        })
+    }
+}
+
+impl RecorderParams {
+    pub fn validate(&self) -> Result<(), ParamsError> {
+        if self.path.as_os_str().is_empty() {
+            return Err(ParamsError::EmptyPath);
+        }
+        check("chunk_size_kib", self.chunk_size_kib, 1, 1 << 20)?;
+        check("flush_interval_ms", self.flush_interval_ms, 1, 60_000)?;
+        check(
+            "leader_track_view_interval_ms",
+            self.leader_track_view_interval_ms,
+            0,
+            60_000,
+        )?;
+        check("commit_lag_ticks", self.commit_lag_ticks as u64, 1, 32)?;
+        check("subscriber_buffer", self.subscriber_buffer as u64, 1, 64)?;
+        check("staging_capacity", self.staging_capacity as u64, 1, 4096)?;
+        Ok(())
+    }
+
+    /// The file options these parameters give, with the transforms taken from
+    /// `tf_source`.
+    pub fn recording_options(&self, tf_source: TfSource) -> RecordingOptions {
+        RecordingOptions {
+            compression: match self.compression {
+                CompressionKind::Zstd => Some(mcap::Compression::Zstd),
+                CompressionKind::None => None,
+            },
+            chunk_size_bytes: self.chunk_size_kib * 1024,
+            flush_interval_ns: self.flush_interval_ms * 1_000_000,
+            track_view_interval_ns: self.leader_track_view_interval_ms * 1_000_000,
+            tf_source,
+        }
+    }
+}

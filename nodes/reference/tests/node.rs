@@ -1,0 +1,264 @@
+//! The reference process over real iceoryx2: one reference per track, stamped like
+//! it, "none" until the track is p_f long, v_l from the leader's base of the same
+//! stamp through the *leader's* drive; and a steady-state loop that allocates
+//! nothing beyond iceoryx2's one allocation per sent sample.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use interfaces::geometry::Pose2;
+use interfaces::msg::{BaseState, Header, LeaderTrack, Reference};
+use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits};
+use interfaces::runtime::{
+    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
+};
+use interfaces::topic::names;
+use reference::{CurvatureFit, Params, Slot};
+
+// --- allocation counting, opted in per thread ---------------------------------------
+
+struct Counting;
+static COUNTED: AtomicU64 = AtomicU64::new(0);
+thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
+fn note() {
+    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
+        COUNTED.fetch_add(1, Ordering::SeqCst);
+    }
+}
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
+        note();
+        unsafe { System.alloc_zeroed(l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        note();
+        unsafe { System.realloc(p, l, n) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+// --- harness -------------------------------------------------------------------------
+
+struct TestDomain(Domain);
+impl Drop for TestDomain {
+    fn drop(&mut self) {
+        let _ = self.0.remove_resources();
+    }
+}
+fn unique_domain(tag: &str) -> TestDomain {
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
+}
+fn runtime(domain: &Domain, name: &str) -> Runtime {
+    Runtime::start(RuntimeConfig {
+        name: name.to_owned(),
+        domain: domain.clone(),
+        mode: Mode::Lockstep,
+        realtime: RealtimeSettings::default(),
+    })
+    .unwrap()
+}
+fn robot(name: &str, track_m: f64) -> RobotInfo {
+    RobotInfo {
+        name: name.to_owned(),
+        drive: DiffDrive::new(track_m).unwrap(),
+        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
+        radius_m: 0.35,
+    }
+}
+const TIMEOUT: Duration = Duration::from_secs(10);
+const TS_NS: u64 = 33_333_333;
+
+fn wait_until(mut f: impl FnMut() -> bool) -> bool {
+    let end = Instant::now() + TIMEOUT;
+    while Instant::now() < end {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    false
+}
+
+#[test]
+fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
+    let domain = unique_domain("ref");
+    // v_l = (u_left + u_right)/2 (first row of B) does not depend on the axle.
+    let leader_drive = DiffDrive::new(0.5).unwrap();
+    let placement = Placement {
+        robot: robot("f1", 0.38),
+        leader: Some(robot("leader", 0.5)),
+        seed: 7,
+    };
+    let params = Params {
+        slot_along_m: 1.5,
+        slot_left_m: 0.5,
+        curvature_fit_half_width_m: 0.15,
+        curvature_fit_min_samples: 5,
+        leader_base_timeout_ms: 500,
+    };
+    let slot = Slot {
+        along_m: 1.5,
+        left_m: 0.5,
+    };
+    let fit = CurvatureFit {
+        half_width_m: 0.15,
+        min_samples: 5,
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    let node_domain = domain.0.clone();
+    let node_params = params.clone();
+    let node = std::thread::spawn(move || {
+        let rt = runtime(&node_domain, "f1/reference");
+        tx.send(rt.shutdown_handle()).unwrap();
+        COUNT.with(|c| c.set(true));
+        reference::node::run(&rt, &node_params, &placement).unwrap()
+    });
+    let shutdown = rx.recv().unwrap();
+    let rt = runtime(&domain.0, "driver");
+    let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
+    let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
+    let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
+    assert!(
+        wait_until(|| refs.port_counts().0 == 1),
+        "the node never opened its output"
+    );
+
+    // A leader on a left circle of R = 2 m at 0.3 m/s, seen from a fixed follower
+    // frame; the track grows by one pose (1 cm) per step.
+    let (r, v_l) = (2.0, 0.3);
+    let wheels = leader_drive.wheels_from_body(BodyVelocity {
+        v_mps: v_l,
+        omega_radps: v_l / r,
+    });
+    let mut track = Box::new(LeaderTrack::empty());
+    let steps = 400u64;
+    let (mut before, mut after) = (0, 0);
+    let mut first_valid = None;
+    for k in 0..steps {
+        let t = k * TS_NS;
+        let phi = v_l * (k as f64 * TS_NS as f64 * 1e-9) / r;
+        let pose = Pose2::new(
+            r * phi.cos() - 1.0,
+            r * phi.sin(),
+            phi + core::f64::consts::FRAC_PI_2,
+        );
+        if track.len() == LeaderTrack::MAX_POSES {
+            track.drop_oldest(1);
+        }
+        track.push(t, pose).unwrap();
+        track.header = Header::new(t);
+        // The leader's base of this stamp first (lockstep order).
+        leader_base
+            .publish(&BaseState::new(
+                Header::new(t),
+                wheels,
+                Pose2::IDENTITY,
+                BodyVelocity::default(),
+            ))
+            .unwrap();
+        // From step 200 a base sample half a step *newer* than the track also
+        // arrives first (as it can in real time), at a wrong speed: it must not be
+        // used for this track, and is superseded by the next step's own sample.
+        if k >= 200 {
+            let fast = leader_drive.wheels_from_body(BodyVelocity {
+                v_mps: 9.0,
+                omega_radps: 0.0,
+            });
+            leader_base
+                .publish(&BaseState::new(
+                    Header::new(t + TS_NS / 2),
+                    fast,
+                    Pose2::IDENTITY,
+                    BodyVelocity::default(),
+                ))
+                .unwrap();
+        }
+        if k == 100 {
+            before = COUNTED.load(Ordering::SeqCst);
+        }
+        tracks.publish(&track).unwrap();
+        let mut got: Option<Reference> = None;
+        assert!(
+            wait_until(|| {
+                refs.for_each(|m| {
+                    assert!(got.is_none(), "two references for one track");
+                    got = Some(*m);
+                })
+                .unwrap();
+                got.is_some()
+            }),
+            "no reference for step {k}"
+        );
+        if k == steps - 1 {
+            after = COUNTED.load(Ordering::SeqCst);
+        }
+        let got = got.unwrap();
+        assert_eq!(got.header.stamp_ns, t, "stamped like the track");
+        let want = reference::reference(track.poses(), &slot, v_l, &fit);
+        match want {
+            None => assert!(
+                !got.is_valid(),
+                "step {k}: a reference before the track is p_f long"
+            ),
+            Some(w) => {
+                first_valid.get_or_insert(k);
+                assert!(got.is_valid(), "step {k}");
+                assert_eq!(got.pose, w.pose);
+                assert!(
+                    (got.v_mps - v_l * (1.0 - 0.5 / r)).abs() < 1e-4,
+                    "{}",
+                    got.v_mps
+                );
+                assert!(
+                    (got.omega_radps - v_l / r).abs() < 1e-4,
+                    "{}",
+                    got.omega_radps
+                );
+                assert_eq!(
+                    (got.v_mps, got.omega_radps, got.curvature_per_m),
+                    (w.v_mps, w.omega_radps, w.curvature_per_m)
+                );
+            }
+        }
+    }
+    // 1.5 m at just under 1 cm per step (Ts = 33 333 333 ns, chords): the first
+    // reference comes with the 152nd pose.
+    assert_eq!(first_valid, Some(151));
+    shutdown.request();
+    node.join().unwrap();
+    let published = steps - 100;
+    let allocations = after - before;
+    eprintln!("{allocations} allocations in {published} steps");
+    assert!(
+        allocations <= published,
+        "the reference node allocated {allocations} times in {published} steps (iceoryx2 makes one per sent sample)"
+    );
+}
+
+#[test]
+fn without_a_leader_the_node_refuses_to_start() {
+    let domain = unique_domain("ref-noleader");
+    let rt = runtime(&domain.0, "f1/reference");
+    let placement = Placement {
+        robot: robot("f1", 0.38),
+        leader: None,
+        seed: 0,
+    };
+    let params: Params = toml::from_str("slot_along_m = 1.0\nslot_left_m = 0.0").unwrap();
+    let e = reference::node::run(&rt, &params, &placement).unwrap_err();
+    assert!(e.to_string().contains("no leader"), "{e}");
+}
