@@ -8,6 +8,7 @@ pub mod manifest;
 pub mod node;
 pub mod recording;
 pub mod registry;
+pub mod replay;
 pub mod report;
 pub mod scenario;
 pub mod supervisor;

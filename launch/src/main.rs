@@ -58,6 +58,8 @@ enum Command {
     Echo(introspect::EchoArgs),
     /// Measure latency (medians and tails, beside a baseline, in one run).
     Bench(bench::BenchArgs),
+    /// Republish a recording into a stack, in lockstep; re-run a node on it.
+    Replay(echelon::replay::ReplayArgs),
     /// The thesis's metrics and figures from a recording.
     Report {
         /// The recording (MCAP).
@@ -148,6 +150,7 @@ fn main() -> ExitCode {
         Command::Topics(args) => exit(introspect::topics(args)),
         Command::Echo(args) => exit(introspect::echo(args)),
         Command::Bench(args) => exit(bench::run(args)),
+        Command::Replay(args) => exit(echelon::replay::run(args)),
         Command::Report { run, json, plots } => exit(report(&run, json, plots.as_deref())),
     }
 }

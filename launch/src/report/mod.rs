@@ -33,17 +33,7 @@ pub struct Recording {
     pub messages: usize,
 }
 
-/// A message from its recorded bytes. Every type decoded here is one of
-/// `interfaces::msg`'s, which are `repr(C)`, padding-free and made only of
-/// integers and floats, so any bytes of the right length are a valid value.
-fn decode<T: Message>(bytes: &[u8]) -> Option<T> {
-    if bytes.len() != std::mem::size_of::<T>() {
-        return None;
-    }
-    // SAFETY: length checked; T is plain data for which every bit pattern is
-    // valid (see above); read_unaligned copes with the buffer's alignment.
-    Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
-}
+use recorder::read_raw as decode;
 
 /// Reads `path`. Errors only if the file cannot be read or is not MCAP at all.
 pub fn read(path: &Path) -> Result<Recording> {
