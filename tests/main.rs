@@ -9,6 +9,8 @@
 
 mod support;
 
+mod record;
+mod scenario;
 mod sim;
 mod spine;
 

@@ -51,6 +51,12 @@ impl NodeParams for recorder::RecorderParams {
     }
 }
 
+impl NodeParams for estimator::Params {
+    fn validate(&self) -> Result<(), String> {
+        estimator::Params::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -132,6 +138,17 @@ pub const KINDS: &[NodeKind] = &[
             let params: sim::params::SimParams = parse(&process.params)?;
             crate::scenario::simulation(manifest, params).map(|_| ())
         }),
+    },
+    NodeKind {
+        name: "estimator",
+        summary: "Algorithm 5.1: particle filter of the leader's pose in the follower frame (eq. 5.19)",
+        check_params: check::<estimator::Params>,
+        run: |rt, cx| {
+            let params: estimator::Params = parse(&cx.params)?;
+            let placement = cx.placement()?;
+            Ok(estimator::node::run(rt, &params, &placement)?)
+        },
+        check_stack: Some(needs_robot),
     },
     NodeKind {
         name: "reconstructor",

@@ -116,6 +116,38 @@ impl<T: Message + Debug> Subscription<T> {
         Ok(count)
     }
 
+    /// Drains the queue into `f` and, if nothing stamped `stamp_ns` or later has
+    /// arrived yet, waits for it up to `timeout` (then returns false).
+    ///
+    /// For lockstep stages reading a secondary input "of the same tick": the
+    /// simulator publishes it before the tick, yet its delivery to this
+    /// process can trail the trigger by a moment; waiting for it by stamp
+    /// keeps the output independent of scheduling. Allocation-free.
+    pub fn drain_until_stamp(
+        &self,
+        stamp_ns: u64,
+        timeout: std::time::Duration,
+        mut f: impl FnMut(&T),
+    ) -> Result<bool, RuntimeError> {
+        let start = std::time::Instant::now();
+        let mut newest = None::<u64>;
+        loop {
+            self.for_each(|m| {
+                let s = m.header().stamp_ns;
+                newest = Some(newest.map_or(s, |n| n.max(s)));
+                f(m);
+            })?;
+            if newest.is_some_and(|n| n >= stamp_ns) {
+                return Ok(true);
+            }
+            let left = timeout.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                return Ok(false);
+            }
+            self.wait_for_wakeup(left.min(std::time::Duration::from_millis(5)))?;
+        }
+    }
+
     /// Drains the queue and returns a copy of the newest message, if any.
     pub fn latest(&self) -> Result<Option<T>, RuntimeError> {
         let mut newest = None;

@@ -123,6 +123,10 @@ impl Outputs {
     }
 }
 
+/// How long a lockstep stage waits for an input of its tick that has not been
+/// delivered yet (in a healthy stack it always comes).
+const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// One input sampled at the ticks: the newest message not newer than the tick, and
 /// the newest newer one held back (real time: it may arrive before its tick).
 struct Sampler<T> {
@@ -150,12 +154,25 @@ impl<T: Message + std::fmt::Debug> Sampler<T> {
         }
     }
 
-    /// Drains `sub` and returns the sample for tick `t_ns`, if any.
-    fn sample(&mut self, sub: &Subscription<T>, t_ns: u64) -> Result<Option<&T>, RuntimeError> {
+    /// Drains `sub` and returns the sample for tick `t_ns`, if any. In
+    /// lockstep, an input of this very tick that has not been delivered yet is
+    /// waited for (bounded), so the command never depends on scheduling.
+    fn sample(
+        &mut self,
+        sub: &Subscription<T>,
+        t_ns: u64,
+        lockstep: bool,
+    ) -> Result<Option<&T>, RuntimeError> {
         if let Some(p) = self.pending.take() {
             self.offer(&p, t_ns);
         }
         sub.for_each(|m| self.offer(m, t_ns))?;
+        let have_tick = |c: &Option<T>, p: &Option<T>| {
+            c.as_ref().is_some_and(|m| m.header().stamp_ns >= t_ns) || p.is_some()
+        };
+        if lockstep && !have_tick(&self.current, &self.pending) {
+            let _ = sub.drain_until_stamp(t_ns, LOCKSTEP_INPUT_WAIT, |m| self.offer(m, t_ns))?;
+        }
         Ok(self.current.as_ref())
     }
 }
@@ -224,6 +241,7 @@ fn run_flexible(
         params.input_timeout_s
     );
 
+    let lockstep = rt.mode() == Mode::Lockstep;
     let spec = LoopSpec::new().input_with_deadline(reference.listener(), timeout);
     let exit = rt
         .run_loop(spec, |wake| {
@@ -234,13 +252,13 @@ fn run_flexible(
                     };
                     let t = r.header.stamp_ns;
                     rt.clock().observe(t);
-                    let b = base_in.sample(&base, t)?.copied();
-                    let e = estimate_in.sample(&estimate, t)?.copied();
+                    let b = base_in.sample(&base, t, lockstep)?.copied();
+                    let e = estimate_in.sample(&estimate, t, lockstep)?.copied();
                     let mut status = out.status(t);
                     let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
                         && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns)
                         && fresh(t, e.map(|e| e.header.stamp_ns), timeout_ns);
-                    let scan_now = scan_in.sample(&scan, t)?;
+                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
                     let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
                     let (Some(b), Some(e), Some(scan_now), true) =
                         (b, e, scan_now, inputs_fresh && scan_fresh)
@@ -347,6 +365,7 @@ fn run_path(
         pp.waypoints.len()
     );
 
+    let lockstep = rt.mode() == Mode::Lockstep;
     let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
     let exit = rt
         .run_loop(spec, |wake| {
@@ -364,11 +383,11 @@ fn run_path(
                         _ => 0.0,
                     };
                     last_tick_ns = Some(t);
-                    let p = pose_in.sample(&pose, t)?.copied();
+                    let p = pose_in.sample(&pose, t, lockstep)?.copied();
                     let mut status = out.status(t);
                     let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
                         && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns);
-                    let scan_now = scan_in.sample(&scan, t)?;
+                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
                     let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
                     let (Some(p), Some(scan_now), true) = (p, scan_now, inputs_fresh && scan_fresh)
                     else {

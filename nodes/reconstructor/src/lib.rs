@@ -149,6 +149,11 @@ impl Odometry {
         }
     }
 
+    /// The stamp of the newest base sample received.
+    pub fn newest_stamp(&self) -> Option<u64> {
+        self.last_base_ns
+    }
+
     /// Adds one base sample: the wheel speeds measured over the step ending at
     /// `stamp_ns`. Returns false (and ignores it) if its stamp is not newer than the
     /// last one's.

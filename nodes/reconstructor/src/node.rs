@@ -28,6 +28,10 @@ pub enum ReconstructorError {
 /// The trigger's index in the loop spec (the base is input 1).
 const ESTIMATE: usize = 0;
 
+/// How long a lockstep stage waits for an input of its tick that has not been
+/// delivered yet (in a healthy stack it always comes).
+const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// Runs the reconstructor for `placement.robot` until a signal or shutdown.
 pub fn run(
     rt: &Runtime,
@@ -55,6 +59,7 @@ pub fn run(
         params.window_poses,
         params.min_spacing_m
     );
+    let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
     let spec = LoopSpec::new()
         .input(estimates.listener())
         .input(base.listener());
@@ -69,6 +74,16 @@ pub fn run(
             let mut failure = None;
             estimates.for_each(|estimate| {
                 let stamp = estimate.header.stamp_ns;
+                if lockstep && odometry.newest_stamp().is_none_or(|s| s < stamp) {
+                    // In lockstep the base of this tick exists (sent before the
+                    // tick): wait for it by stamp, so the track never depends
+                    // on scheduling.
+                    if let Err(e) = base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
+                        odometry.push(b.header.stamp_ns, b.wheel_speeds);
+                    }) {
+                        failure = Some(e);
+                    }
+                }
                 if last_stamp.is_some_and(|last| stamp <= last) {
                     skipped_stamps += 1;
                     if skipped_stamps == 1 {

@@ -312,6 +312,14 @@ impl LeaderSpeed {
         true
     }
 
+    /// The stamp of the newest sample received.
+    pub fn newest_stamp(&self) -> Option<u64> {
+        match self.len {
+            0 => self.current.map(|(s, _)| s),
+            n => Some(self.ring[(self.head + n - 1) % AHEAD].0),
+        }
+    }
+
     /// The newest sample stamped ≤ `stamp_ns` as `(stamp, v_l)`, `None` if there is
     /// none that old. Consumes the samples up to `stamp_ns` (track stamps increase).
     pub fn at(&mut self, stamp_ns: u64) -> Option<(u64, f64)> {

@@ -24,6 +24,10 @@ pub enum ReferenceError {
     Runtime(#[from] RuntimeError),
 }
 
+/// How long a lockstep stage waits for an input of its tick that has not
+/// arrived yet (it always does in a healthy stack).
+const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Runs the reference generator for `placement.robot`, following
 /// `placement.leader`, until a signal or shutdown.
 pub fn run(
@@ -50,6 +54,7 @@ pub fn run(
     let mut stale = false;
     let mut no_speed_logged = false;
 
+    let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
     rt.ready();
     tracing::info!(
         "reference for {robot} behind {}: slot p_f = {} m, q_f = {} m",
@@ -70,6 +75,20 @@ pub fn run(
             let mut failure = None;
             tracks.for_each(|track| {
                 let stamp = track.header.stamp_ns;
+                if lockstep && speed.newest_stamp().is_none_or(|s| s < stamp) {
+                    // In lockstep the leader's base of this tick exists (the
+                    // simulator sent it before the tick): wait for it by
+                    // stamp, so the output does not depend on scheduling.
+                    let arrived = leader_base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
+                        let v = leader_drive.body_from_wheels(b.wheel_speeds).v_mps;
+                        speed.push(b.header.stamp_ns, v);
+                    });
+                    match arrived {
+                        Ok(true) => {}
+                        Ok(false) => tracing::warn!("{}/base of t = {stamp} ns did not arrive", leader.name),
+                        Err(e) => failure = Some(e),
+                    }
+                }
                 let header = Header::new(stamp);
                 let v_l = speed.at(stamp);
                 let point = v_l.and_then(|(_, v)| reference(track.poses(), &slot, v, &fit));

@@ -1,0 +1,87 @@
+//! Table 5.1 as users run it: `echelon launch launch/sim/flexible.toml`, the
+//! whole multi-process stack in lockstep, recorded; asserted on the recording
+//! (ALGORITHMS §6: what the thesis reports), and run twice for determinism.
+
+use std::time::Duration;
+
+use crate::support::{self, LaunchedStack, unique_domain};
+
+const RUN_TIMEOUT: Duration = Duration::from_secs(600);
+
+/// Runs the manifest with the recording at `path`; returns the launcher's log.
+fn run(path: &std::path::Path) -> Vec<String> {
+    let domain = unique_domain("table51");
+    let manifest = support::repo().join("launch/sim/flexible.toml");
+    let record = path.display().to_string();
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &["--record", &record]);
+    let status = stack
+        .wait_exit(RUN_TIMEOUT)
+        .expect("the scenario did not finish");
+    assert!(status.success(), "the scenario failed: {:#?}", stack.log);
+    stack.log.clone()
+}
+
+#[test]
+fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
+    let dir = std::env::temp_dir().join(format!("echelon-table51-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("flexible.mcap");
+    run(&path);
+    let first = std::fs::read(&path).unwrap();
+
+    let recording = echelon::report::read(&path).unwrap();
+    assert!(!recording.truncated, "the recording was not finished");
+    let report = echelon::report::analyse(&recording);
+    assert!(
+        (report.duration_s - 160.0).abs() < 0.1,
+        "ran {} s",
+        report.duration_s
+    );
+    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
+    for (name, r) in &report.robots {
+        assert_eq!(r.collisions, 0, "{name} collided");
+        let obstacle = r.min_obstacle_distance_m.unwrap();
+        let robot = r.min_robot_distance_m.unwrap();
+        assert!(
+            obstacle > 0.5,
+            "{name} came {obstacle:.3} m from an obstacle"
+        );
+        assert!(robot > 0.5, "{name} came {robot:.3} m from a robot");
+        assert!(
+            r.max_abs_v.unwrap() <= limits.0,
+            "{name}: |v| {:?}",
+            r.max_abs_v
+        );
+        assert!(
+            r.max_abs_omega.unwrap() <= limits.1,
+            "{name}: |ω| {:?}",
+            r.max_abs_omega
+        );
+    }
+    for follower in ["f1", "f2"] {
+        let r = &report.robots[follower];
+        let converged = r.convergence_time_s.unwrap_or(f64::INFINITY);
+        assert!(
+            converged <= 20.0,
+            "{follower} converged only at {converged} s"
+        );
+        let within = r.formation_within_0_2m_free.unwrap();
+        assert!(
+            within >= 0.8,
+            "{follower}: only {:.0} % of free-space samples within 0.2 m",
+            within * 100.0
+        );
+        let rmse = r.estimator_rmse_m.unwrap();
+        assert!(rmse <= 0.1, "{follower}: estimator RMSE {rmse:.3} m");
+    }
+
+    // The same seed and manifest: the same recording, byte for byte.
+    run(&path);
+    let second = std::fs::read(&path).unwrap();
+    assert!(first.len() > 1_000_000, "suspiciously small recording");
+    assert!(
+        first == second,
+        "two runs of Table 5.1 with seed 1 recorded different bytes"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
