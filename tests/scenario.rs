@@ -85,3 +85,40 @@ fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn check_warns_when_the_leader_path_is_tighter_than_the_formation_allows() {
+    let manifest = support::repo().join("launch/sim/flexible.toml");
+    let check = |sets: &[&str]| {
+        let mut command = std::process::Command::new(support::echelon());
+        command.arg("check").arg(&manifest);
+        for set in sets {
+            command.arg("--set").arg(set);
+        }
+        let out = command.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    // 1 m corners: curvature 1 1/m, inside the flexible range [-4, 4].
+    assert!(!check(&[]).contains("Theorem 5.2"));
+    // 0.1 m corners: curvature 10 1/m, which f1 and f2 cannot hold.
+    let tight = check(&["process.leader-controller.params.path.corner_radius_m=0.1"]);
+    assert!(
+        tight.contains("outside the formation's flexible range"),
+        "{tight}"
+    );
+    let flex = std::process::Command::new(support::echelon())
+        .arg("flexibility")
+        .arg(&manifest)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&flex.stdout);
+    assert!(
+        text.contains("flexible (Thm 5.2)") && text.contains("[-4.0000, 4.0000]"),
+        "{text}"
+    );
+}

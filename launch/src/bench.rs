@@ -122,6 +122,15 @@ pub enum BenchKind {
         #[arg(long)]
         json: bool,
     },
+    /// Particle-filter step time against the particle count (one core).
+    Estimator {
+        #[arg(long, value_delimiter = ',', default_value = "1000,6000,100000")]
+        particles: Vec<usize>,
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// (internal) the echoing peer of `bench ipc`.
     #[command(hide = true)]
     Peer {
@@ -178,6 +187,41 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.which {
         BenchKind::Ipc { samples, json } => ipc(samples, json),
         BenchKind::Sim { seconds, json } => crate::bench_sim::run(seconds, json),
+        BenchKind::Estimator {
+            particles,
+            steps,
+            json,
+        } => {
+            #[derive(Serialize)]
+            struct Row {
+                particles: usize,
+                step_us_median: f64,
+            }
+            let rows: Vec<Row> = estimator::bench(&particles, steps)
+                .into_iter()
+                .map(|(particles, step_us_median)| Row {
+                    particles,
+                    step_us_median,
+                })
+                .collect();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rows)?);
+            } else {
+                println!(
+                    "{:>10} {:>16} {:>14}",
+                    "particles", "step µs (p50)", "ns/particle"
+                );
+                for r in &rows {
+                    println!(
+                        "{:>10} {:>16.1} {:>14.1}",
+                        r.particles,
+                        r.step_us_median,
+                        r.step_us_median * 1e3 / r.particles as f64
+                    );
+                }
+            }
+            Ok(())
+        }
         BenchKind::Peer {
             transport,
             size,

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod bench_sim;
+pub mod flexibility;
 pub mod introspect;
 pub mod manifest;
 pub mod node;

@@ -58,6 +58,13 @@ enum Command {
     Echo(introspect::EchoArgs),
     /// Measure latency (medians and tails, beside a baseline, in one run).
     Bench(bench::BenchArgs),
+    /// The leader curvatures the manifest's formation can hold (Theorems 5.1, 5.2).
+    Flexibility {
+        file: PathBuf,
+        /// Leader speed, m/s [default: the leader's path cruise speed].
+        #[arg(long)]
+        leader_speed: Option<f64>,
+    },
     /// Republish a recording into a stack, in lockstep; re-run a node on it.
     Replay(echelon::replay::ReplayArgs),
     /// The thesis's metrics and figures from a recording.
@@ -127,6 +134,16 @@ fn main() -> ExitCode {
                         eprintln!("echelon: {}: {e:#}", file.display());
                         return ExitCode::from(EXIT_BAD_INPUT);
                     }
+                    match echelon::flexibility::path_warning(&m) {
+                        Ok(Some(warning)) => {
+                            eprintln!("echelon: warning: {}: {warning}", file.display())
+                        }
+                        Ok(None) => {}
+                        Err(e) => eprintln!(
+                            "echelon: warning: {}: flexibility not checked: {e:#}",
+                            file.display()
+                        ),
+                    }
                     println!(
                         "{}: ok: stack {:?}, {} process(es) in start order: {}",
                         file.display(),
@@ -151,6 +168,25 @@ fn main() -> ExitCode {
         Command::Echo(args) => exit(introspect::echo(args)),
         Command::Bench(args) => exit(bench::run(args)),
         Command::Replay(args) => exit(echelon::replay::run(args)),
+        Command::Flexibility { file, leader_speed } => {
+            match manifest::load(&file, &[], &registry::kind_specs()) {
+                Ok(m) => exit(match echelon::flexibility::report(&m, leader_speed) {
+                    Ok(Some(report)) => {
+                        println!("{report}");
+                        Ok(())
+                    }
+                    Ok(None) => Err(anyhow::anyhow!(
+                        "{}: no follower has a `reference` slot",
+                        file.display()
+                    )),
+                    Err(e) => Err(e),
+                }),
+                Err(e) => {
+                    eprintln!("echelon: {e}");
+                    ExitCode::from(EXIT_BAD_INPUT)
+                }
+            }
+        }
         Command::Report { run, json, plots } => exit(report(&run, json, plots.as_deref())),
     }
 }
