@@ -122,3 +122,77 @@ fn check_warns_when_the_leader_path_is_tighter_than_the_formation_allows() {
         "{text}"
     );
 }
+
+/// Issue "recording": a recording replayed into a fresh estimator gives back
+/// the recorded estimates bit for bit (same seed, same name, same inputs).
+#[test]
+fn a_replayed_recording_reproduces_the_estimator_bit_for_bit() {
+    let dir = std::env::temp_dir().join(format!("echelon-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("short.mcap");
+    let manifest = support::repo().join("launch/sim/flexible.toml");
+    {
+        let domain = unique_domain("rec");
+        let record = path.display().to_string();
+        let mut stack = LaunchedStack::launch(
+            &manifest,
+            &domain,
+            &["--record", &record, "--set", "duration_s=8.0"],
+        );
+        let status = stack
+            .wait_exit(RUN_TIMEOUT)
+            .expect("the run did not finish");
+        assert!(status.success(), "{:#?}", stack.log);
+    }
+    let domain = unique_domain("replay");
+    let mut estimator = std::process::Command::new(support::echelon())
+        .args([
+            "node",
+            "estimator",
+            "--name",
+            "f1-estimator",
+            "--robot",
+            "f1",
+            "--domain",
+            domain.name(),
+        ])
+        .arg("--manifest")
+        .arg(&manifest)
+        .args(["--params", "particles = 6000\nresample_threshold = 3000"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let replay = std::process::Command::new(support::echelon())
+        .arg("replay")
+        .arg(&path)
+        .args(["--domain", domain.name()])
+        .args([
+            "--topics",
+            "sim/clock,f1/leader_detection,f1/base,leader/base",
+        ])
+        .args([
+            "--wait-for",
+            "f1/leader_estimate",
+            "--compare",
+            "f1/leader_estimate",
+        ])
+        .output()
+        .unwrap();
+    let _ = estimator.kill();
+    let _ = estimator.wait();
+    let stdout = String::from_utf8_lossy(&replay.stdout);
+    assert!(
+        replay.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    // "N of N recorded messages reproduced bit for bit", with N = 8 s / Ts.
+    let words: Vec<&str> = stdout.split_whitespace().collect();
+    let (same, total) = (
+        words[1].parse::<usize>().unwrap(),
+        words[3].parse::<usize>().unwrap(),
+    );
+    assert_eq!(same, total, "{stdout}");
+    assert!(total >= 230, "only {total} estimates in 8 s: {stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
