@@ -486,6 +486,97 @@ fn the_same_seed_records_byte_identical_files() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The recorder's last log line: "recorded N messages (L lost, K late) …".
+fn recorder_summary(log: &[String]) -> String {
+    log.iter()
+        .find(|l| l.contains("[recorder]") && l.contains(" late)"))
+        .cloned()
+        .unwrap_or_else(|| "no summary line from the recorder".into())
+}
+
+/// Runs `manifest` recording to `path` while pausing and resuming its recorder
+/// at random (SIGSTOP for 0–20 ms, running for 0–0.5 ms, as a loaded machine
+/// would; `seed` picks the times). The pauses are the disturbance, not a wait
+/// for anything. Returns the recorder's summary line and the number of pauses.
+fn record_paused(manifest: &Path, path: &Path, seed: u64) -> (String, u32) {
+    let domain = unique_domain("recpause");
+    let mut stack = LaunchedStack::launch(manifest, &domain, &["--record", path.to_str().unwrap()]);
+    let mut pid = None;
+    assert!(
+        wait_until(TIMEOUT, || {
+            pid = stack.drain_log().iter().find_map(|line| {
+                let (_, rest) = line.split_once("recorder ready (pid ")?;
+                rest.split(')').next()?.parse::<i32>().ok()
+            });
+            pid.is_some() || stack.child.try_wait().unwrap().is_some()
+        }),
+        "no `recorder ready (pid N)` line"
+    );
+    let pid = pid.expect("the stack ended before its recorder was ready");
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let pauser = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+            let mut next = |max_us: u64| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                Duration::from_micros(x % max_us)
+            };
+            let mut pauses = 0u32;
+            while !done.load(Ordering::Relaxed) {
+                if unsafe { libc::kill(pid, libc::SIGSTOP) } != 0 {
+                    break;
+                }
+                std::thread::sleep(next(20_000));
+                unsafe { libc::kill(pid, libc::SIGCONT) };
+                pauses += 1;
+                std::thread::sleep(next(500));
+            }
+            pauses
+        })
+    };
+    let status = stack.wait_exit(TIMEOUT);
+    done.store(true, Ordering::Relaxed);
+    let pauses = pauser.join().unwrap();
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    let status = status.expect("the paused run hung");
+    assert!(status.success(), "{status:?}: {:#?}", stack.log);
+    (recorder_summary(&stack.log), pauses)
+}
+
+/// The lockstep file must not depend on scheduling (recorder/src/sequencer.rs):
+/// runs whose recorder is paused at random write the same bytes as an
+/// undisturbed one. A pause only matters if it falls at the wrong instant, so
+/// there are several paused runs.
+#[test]
+fn a_recorder_paused_at_random_writes_the_same_bytes() {
+    let dir = scratch("pause");
+    let path = dir.join("run.mcap");
+    let manifest = lockstep_manifest("record-pause", 10.0, 4);
+    let calm = record_run(&manifest, &path, "reccalm");
+    let calm_bytes = std::fs::read(&path).unwrap();
+    let calm_summary = recorder_summary(&calm.log);
+    let mut differ = Vec::new();
+    let mut total = 0;
+    for seed in 1..=6 {
+        let (summary, pauses) = record_paused(&manifest, &path, seed);
+        total += pauses;
+        if std::fs::read(&path).unwrap() != calm_bytes {
+            differ.push(format!("{pauses} pauses: {summary}"));
+        }
+    }
+    assert!(total > 200, "only {total} pauses in all");
+    assert!(
+        differ.is_empty(),
+        "the recording depends on scheduling: undisturbed {calm_summary:?}; \
+         {} of 6 paused runs differ: {differ:#?}",
+        differ.len()
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn python_mcap_reads_the_recording_as_the_rust_reader_does() {
     let probe = Command::new("python3").args(["-c", "import mcap"]).output();
