@@ -280,16 +280,7 @@ pub fn analyse(rec: &Recording) -> Report {
             }
         });
     let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
-    let leaders: BTreeMap<String, String> = rec
-        .manifest
-        .as_ref()
-        .map(|m| {
-            m.robots
-                .iter()
-                .filter_map(|(n, r)| r.leader.clone().map(|l| (n.clone(), l)))
-                .collect()
-        })
-        .unwrap_or_default();
+    let leaders = leaders_of(rec.manifest.as_ref());
 
     let mut robots = BTreeMap::new();
     for (i, name) in names.iter().enumerate() {
@@ -381,18 +372,18 @@ pub const FREE_BEND_RAD: f64 = 0.15;
 pub const CONVERGED_M: f64 = 0.2;
 pub const SETTLE_S: f64 = 3.0;
 
-fn formation(
-    r: &mut RobotReport,
+/// Follower `i`'s formation error against the slot on leader `leader`'s true
+/// past path, per truth sample: (time, error, in free space).
+pub fn formation_samples(
     rec: &Recording,
     scene: Option<&sim::scene::Scene>,
     i: usize,
     leader: usize,
     slot: Slot,
     time: &dyn Fn(u64) -> f64,
-) {
+) -> Vec<(f64, f64, bool)> {
     let mut path: Vec<Pose2> = Vec::with_capacity(rec.truths.len());
-    let mut all = Vec::new();
-    let mut free = Vec::new();
+    let mut samples = Vec::new();
     for t in &rec.truths {
         let (Some(me), Some(lead)) = (t.robot(i), t.robot(leader)) else {
             continue;
@@ -414,12 +405,39 @@ fn formation(
             })
         };
         let is_free = bend < FREE_BEND_RAD && clear(me.pose) && clear(lead.pose);
-        let ts = time(t.header.stamp_ns);
-        all.push((ts, e));
-        if is_free {
-            free.push((ts, e));
-        }
+        samples.push((time(t.header.stamp_ns), e, is_free));
     }
+    samples
+}
+
+/// The follower → leader pairs of a manifest, by robot name.
+fn leaders_of(manifest: Option<&Manifest>) -> BTreeMap<String, String> {
+    manifest
+        .map(|m| {
+            m.robots
+                .iter()
+                .filter_map(|(n, r)| r.leader.clone().map(|l| (n.clone(), l)))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn formation(
+    r: &mut RobotReport,
+    rec: &Recording,
+    scene: Option<&sim::scene::Scene>,
+    i: usize,
+    leader: usize,
+    slot: Slot,
+    time: &dyn Fn(u64) -> f64,
+) {
+    let samples = formation_samples(rec, scene, i, leader, slot, time);
+    let all: Vec<(f64, f64)> = samples.iter().map(|&(t, e, _)| (t, e)).collect();
+    let free: Vec<(f64, f64)> = samples
+        .iter()
+        .filter(|s| s.2)
+        .map(|&(t, e, _)| (t, e))
+        .collect();
     r.formation_error_m = Spread::of(&all.iter().map(|x| x.1).collect::<Vec<_>>());
     r.formation_error_free_m = Spread::of(&free.iter().map(|x| x.1).collect::<Vec<_>>());
     // Converged: the first time the error stays under CONVERGED_M for SETTLE_S.
@@ -597,16 +615,8 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
     )?;
     // Formation error.
     let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
-    let leaders: BTreeMap<String, String> = rec
-        .manifest
-        .as_ref()
-        .map(|m| {
-            m.robots
-                .iter()
-                .filter_map(|(n, r)| r.leader.clone().map(|l| (n.clone(), l)))
-                .collect()
-        })
-        .unwrap_or_default();
+    let leaders = leaders_of(rec.manifest.as_ref());
+    let scene = world.as_ref().map(sim::scene::Scene::new);
     let mut errors = Vec::new();
     for (i, name) in names.iter().enumerate() {
         let (Some(slot), Some(li)) = (
@@ -617,25 +627,10 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
         ) else {
             continue;
         };
-        let mut path: Vec<Pose2> = Vec::new();
-        let mut points = Vec::new();
-        for t in &rec.truths {
-            let (Some(me), Some(lead)) = (t.robot(i), t.robot(li)) else {
-                continue;
-            };
-            if path
-                .last()
-                .is_none_or(|p: &Pose2| (p.x - lead.pose.x).hypot(p.y - lead.pose.y) > 1e-4)
-            {
-                path.push(lead.pose);
-            }
-            if let Some((pt, _)) = slot_on_path(&path, *slot) {
-                points.push((
-                    time(t.header.stamp_ns),
-                    (me.pose.x - pt[0]).hypot(me.pose.y - pt[1]),
-                ));
-            }
-        }
+        let points = formation_samples(rec, scene.as_ref(), i, li, *slot, &time)
+            .into_iter()
+            .map(|(t, e, _)| (t, e))
+            .collect();
         errors.push(Series {
             name: (*name).clone(),
             points,
@@ -652,7 +647,6 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
         ),
     )?;
     // Distances.
-    let scene = world.as_ref().map(sim::scene::Scene::new);
     let mut dists = Vec::new();
     for (i, name) in names.iter().enumerate() {
         if let Some(scene) = &scene {
