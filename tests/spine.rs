@@ -504,3 +504,43 @@ fn topics_and_echo_show_a_running_stack() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("no topic \"demo/nope\""));
 }
+
+/// DESIGN §1: the simulator's ground truth reaches the recorder and the report
+/// only; no controller, estimator or driver may read it (or it would cheat).
+/// Checked on the sources: nothing outside `drivers/sim` and `nodes/recorder`
+/// names the truth topic or its type.
+#[test]
+fn no_algorithm_or_driver_reads_the_ground_truth() {
+    fn sources(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).unwrap().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                sources(&path, out);
+            } else if path.extension().is_some_and(|e| e == "rs") {
+                out.push(path);
+            }
+        }
+    }
+    let repo = support::repo();
+    let mut files = Vec::new();
+    for group in ["nodes", "drivers"] {
+        for krate in std::fs::read_dir(repo.join(group)).unwrap().flatten() {
+            let name = krate.file_name().to_string_lossy().into_owned();
+            if name == "sim" || name == "recorder" {
+                continue;
+            }
+            sources(&krate.path().join("src"), &mut files);
+        }
+    }
+    assert!(files.len() > 10, "found only {} sources", files.len());
+    for file in files {
+        let text = std::fs::read_to_string(&file).unwrap();
+        for forbidden in ["names::TRUTH", "\"sim/truth\"", "GroundTruth"] {
+            assert!(
+                !text.contains(forbidden),
+                "{} reads the ground truth ({forbidden})",
+                file.display()
+            );
+        }
+    }
+}
