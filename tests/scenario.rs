@@ -146,19 +146,16 @@ fn a_replayed_recording_reproduces_the_estimator_bit_for_bit() {
     }
     let domain = unique_domain("replay");
     let mut estimator = std::process::Command::new(support::echelon())
+        // The manifest's own process: its kind, robot, name and params.
         .args([
             "node",
-            "estimator",
-            "--name",
+            "--process",
             "f1-estimator",
-            "--robot",
-            "f1",
             "--domain",
             domain.name(),
         ])
         .arg("--manifest")
         .arg(&manifest)
-        .args(["--params", "particles = 6000\nresample_threshold = 3000"])
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();

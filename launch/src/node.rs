@@ -11,8 +11,12 @@ use crate::registry;
 #[derive(Debug, clap::Args)]
 pub struct NodeArgs {
     /// The node kind (see `echelon node --list`).
-    #[arg(required_unless_present = "list")]
+    #[arg(required_unless_present_any = ["list", "process"])]
     pub kind: Option<String>,
+    /// Run this process of the `--manifest` (its kind, robot and params), as
+    /// the launcher would: e.g. to re-run one node on a recording.
+    #[arg(long, requires = "manifest")]
+    pub process: Option<String>,
     /// List the node kinds this binary can run, then exit.
     #[arg(long)]
     pub list: bool,
@@ -58,6 +62,26 @@ pub fn run(args: NodeArgs) -> Result<()> {
             println!("{:<20} {}", kind.name, kind.summary);
         }
         return Ok(());
+    }
+    let mut args = args;
+    if let Some(process) = args.process.clone() {
+        let path = args
+            .manifest
+            .clone()
+            .context("--process needs --manifest")?;
+        let manifest = crate::manifest::load(&path, &[], &registry::kind_specs())
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let spec = manifest
+            .process(&process)
+            .with_context(|| format!("{}: no process {process:?}", path.display()))?;
+        args.kind = Some(spec.kind.clone());
+        args.name.get_or_insert_with(|| spec.name.clone());
+        if args.robot.is_none() {
+            args.robot = spec.robot.clone();
+        }
+        if args.params.trim().is_empty() {
+            args.params = toml::to_string(&spec.params).unwrap_or_default();
+        }
     }
     let Some(kind_name) = args.kind.as_deref() else {
         bail!("no node kind given (see `echelon node --list`)");
