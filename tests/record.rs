@@ -551,7 +551,7 @@ fn record_paused(manifest: &Path, path: &Path, seed: u64) -> (String, u32) {
 /// undisturbed one. A pause only matters if it falls at the wrong instant, so
 /// there are several paused runs.
 #[test]
-#[ignore = "known bug, open: a recorder paused (SIGSTOP) at the wrong instant writes different bytes (see the recording issue's note)"]
+
 fn a_recorder_paused_at_random_writes_the_same_bytes() {
     let dir = scratch("pause");
     let path = dir.join("run.mcap");

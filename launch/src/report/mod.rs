@@ -474,7 +474,9 @@ fn losses(frames: impl Iterator<Item = (f64, bool)>) -> (usize, f64) {
     let mut longest: f64 = 0.0;
     let mut last_seen: Option<f64> = None;
     let mut lost_since: Option<f64> = None;
+    let mut last_t: Option<f64> = None;
     for (t, seen) in frames {
+        last_t = Some(t);
         if seen {
             if let Some(since) = lost_since.take() {
                 let gap = t - last_seen.unwrap_or(since);
@@ -488,10 +490,13 @@ fn losses(frames: impl Iterator<Item = (f64, bool)>) -> (usize, f64) {
             lost_since = Some(t);
         }
     }
-    if let Some(since) = lost_since
-        && last_seen.is_some()
-    {
-        let _ = since;
+    // A loss still going at the end of the run counts too.
+    if let (Some(since), Some(end)) = (lost_since, last_t) {
+        let gap = end - last_seen.unwrap_or(since);
+        if gap >= 0.5 {
+            events += 1;
+            longest = longest.max(gap);
+        }
     }
     (events, longest)
 }
@@ -795,6 +800,9 @@ mod tests {
             (t, !(2.0..3.0).contains(&t) && !(5.0..5.2).contains(&t))
         });
         let (events, longest) = losses(frames);
+        assert_eq!(events, 1);
+        // A loss that lasts to the end of the run is one more.
+        let (events, _) = losses((0..300).map(|k| (k as f64 / 30.0, k < 200)));
         assert_eq!(events, 1);
         assert!((longest - 1.0).abs() < 0.05, "{longest}");
     }

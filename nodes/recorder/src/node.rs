@@ -219,6 +219,7 @@ pub fn run(
     if !lockstep {
         spec = spec.interval(Duration::from_millis(params.flush_interval_ms));
     }
+    let clock_topic = names::CLOCK.name();
     let looped = rt.run_loop(spec, |wake| {
         match wake {
             Wake::Input(i) => {
@@ -229,8 +230,11 @@ pub fn run(
                     if !sequencer.ready() {
                         return Ok(Flow::Continue);
                     }
-                    // Everything that has arrived takes part in this tick.
-                    for port in &ports {
+                    // Everything that has arrived takes part in this tick, except
+                    // new ticks: a tick drained here could be committed before
+                    // its own messages are off their queues, which would make
+                    // the file depend on scheduling. They wait for their wake.
+                    for port in ports.iter().filter(|p| p.topic() != clock_topic.as_str()) {
                         port.drain(&mut sequencer)?;
                     }
                     sequencer.commit_ready(&mut staged, &mut rec)?
