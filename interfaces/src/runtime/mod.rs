@@ -31,7 +31,7 @@ pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake};
 pub use placement::{Placement, RobotInfo};
-pub use ports::{Publication, Subscription};
+pub use ports::{LOCKSTEP_INPUT_WAIT, Publication, Subscription};
 pub use realtime::RealtimeSettings;
 
 use crate::msg::{Message, SourceName};

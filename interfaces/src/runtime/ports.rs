@@ -17,6 +17,11 @@ use crate::topic::TopicName;
 
 use super::RuntimeError;
 
+/// How long a lockstep stage waits, in [`Subscription::drain_until_stamp`], for
+/// an input of its tick that has not been delivered yet. In a healthy stack it
+/// always comes; the bound only keeps a broken one from hanging.
+pub const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// Publishes `T` on one topic and wakes its consumers.
 pub struct Publication<T: Message + Debug> {
     topic: String,

@@ -123,10 +123,6 @@ impl Outputs {
     }
 }
 
-/// How long a lockstep stage waits for an input of its tick that has not been
-/// delivered yet (in a healthy stack it always comes).
-const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
-
 /// One input sampled at the ticks: the newest message not newer than the tick, and
 /// the newest newer one held back (real time: it may arrive before its tick).
 struct Sampler<T> {
@@ -171,7 +167,9 @@ impl<T: Message + std::fmt::Debug> Sampler<T> {
             c.as_ref().is_some_and(|m| m.header().stamp_ns >= t_ns) || p.is_some()
         };
         if lockstep && !have_tick(&self.current, &self.pending) {
-            let _ = sub.drain_until_stamp(t_ns, LOCKSTEP_INPUT_WAIT, |m| self.offer(m, t_ns))?;
+            let _ = sub.drain_until_stamp(t_ns, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |m| {
+                self.offer(m, t_ns)
+            })?;
         }
         Ok(self.current.as_ref())
     }

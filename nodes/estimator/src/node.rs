@@ -40,10 +40,6 @@ pub enum EstimatorError {
     Runtime(#[from] RuntimeError),
 }
 
-/// How long a lockstep stage waits for an input of its tick that has not been
-/// delivered yet (in a healthy stack it always comes).
-const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
-
 /// Runs the estimator of `placement.robot` for its leader until a signal.
 ///
 /// Subscribes `sim/clock`, `{r}/leader_detection`, `{r}/base`, `{leader}/base`;
@@ -95,12 +91,16 @@ pub fn run(
                 // them before the tick): wait for them by stamp, so the estimate
                 // never depends on scheduling. Then the detection of the tick,
                 // sent before the bases, is here too.
-                own_base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
-                    estimator.push_own_base(*b)
-                })?;
-                leader_base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
-                    estimator.push_leader_base(*b)
-                })?;
+                own_base.drain_until_stamp(
+                    stamp,
+                    interfaces::runtime::LOCKSTEP_INPUT_WAIT,
+                    |b| estimator.push_own_base(*b),
+                )?;
+                leader_base.drain_until_stamp(
+                    stamp,
+                    interfaces::runtime::LOCKSTEP_INPUT_WAIT,
+                    |b| estimator.push_leader_base(*b),
+                )?;
             }
             detection.for_each(|d| estimator.push_detection(*d))?;
             own_base.for_each(|b| estimator.push_own_base(*b))?;

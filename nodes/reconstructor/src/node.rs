@@ -28,10 +28,6 @@ pub enum ReconstructorError {
 /// The trigger's index in the loop spec (the base is input 1).
 const ESTIMATE: usize = 0;
 
-/// How long a lockstep stage waits for an input of its tick that has not been
-/// delivered yet (in a healthy stack it always comes).
-const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
-
 /// Runs the reconstructor for `placement.robot` until a signal or shutdown.
 pub fn run(
     rt: &Runtime,
@@ -78,7 +74,7 @@ pub fn run(
                     // In lockstep the base of this tick exists (sent before the
                     // tick): wait for it by stamp, so the track never depends
                     // on scheduling.
-                    if let Err(e) = base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
+                    if let Err(e) = base.drain_until_stamp(stamp, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |b| {
                         odometry.push(b.header.stamp_ns, b.wheel_speeds);
                     }) {
                         failure = Some(e);

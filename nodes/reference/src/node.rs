@@ -24,10 +24,6 @@ pub enum ReferenceError {
     Runtime(#[from] RuntimeError),
 }
 
-/// How long a lockstep stage waits for an input of its tick that has not
-/// arrived yet (it always does in a healthy stack).
-const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
-
 /// Runs the reference generator for `placement.robot`, following
 /// `placement.leader`, until a signal or shutdown.
 pub fn run(
@@ -79,7 +75,7 @@ pub fn run(
                     // In lockstep the leader's base of this tick exists (the
                     // simulator sent it before the tick): wait for it by
                     // stamp, so the output does not depend on scheduling.
-                    let arrived = leader_base.drain_until_stamp(stamp, LOCKSTEP_INPUT_WAIT, |b| {
+                    let arrived = leader_base.drain_until_stamp(stamp, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |b| {
                         let v = leader_drive.body_from_wheels(b.wheel_speeds).v_mps;
                         speed.push(b.header.stamp_ns, v);
                     });
