@@ -334,7 +334,6 @@ fn a_recorded_run_holds_every_topic_with_its_schema_once_per_step() {
         "f1/scan",
         "f1/base",
         "f1/pose",
-        "/leader/scan",
         "/leader/cmd",
         "/sim/truth",
         "/tf",
@@ -344,6 +343,25 @@ fn a_recorded_run_holds_every_topic_with_its_schema_once_per_step() {
     for topic in every_step {
         assert_eq!(counts.get(topic), Some(&steps), "{topic}: {counts:?}");
     }
+    // The scan views at most every 100 ms of stack time (the recorder's
+    // default): the first scan, then each first one 100 ms after the last shown.
+    let scan_stamps = messages
+        .iter()
+        .filter(|m| m.channel.topic == "leader/scan")
+        .map(|m| m.publish_time);
+    let mut shown = Vec::new();
+    for t in scan_stamps {
+        if shown.last().is_none_or(|&last: &u64| t >= last + 100_000_000) {
+            shown.push(t);
+        }
+    }
+    assert!(shown.len() < steps / 2, "{} of {steps}", shown.len());
+    let view_stamps: Vec<u64> = messages
+        .iter()
+        .filter(|m| m.channel.topic == "/leader/scan")
+        .map(|m| m.publish_time)
+        .collect();
+    assert_eq!(view_stamps, shown);
     // The camera runs at its own rate (slightly slower than Ts) and f1 sees the
     // leader 2 m ahead: nearly every step has a detection.
     let detections = counts["f1/leader_detection"];

@@ -122,6 +122,18 @@ pub enum BenchKind {
         #[arg(long)]
         json: bool,
     },
+    /// What recording costs: a scenario in lockstep without and with its
+    /// recorder, alternately; medians of wall and CPU time.
+    Recorder {
+        /// The scenario manifest (its recorder process must be named `recorder`).
+        #[arg(long, default_value_os_t = crate::bench_recorder::default_manifest())]
+        manifest: PathBuf,
+        /// Runs of each side.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Particle-filter step time against the particle count (one core).
     Estimator {
         #[arg(long, value_delimiter = ',', default_value = "1000,6000,100000")]
@@ -187,6 +199,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     match args.which {
         BenchKind::Ipc { samples, json } => ipc(samples, json),
         BenchKind::Sim { seconds, json } => crate::bench_sim::run(seconds, json),
+        BenchKind::Recorder {
+            manifest,
+            runs,
+            json,
+        } => crate::bench_recorder::run(&manifest, runs, json),
         BenchKind::Estimator {
             particles,
             steps,

@@ -2,6 +2,7 @@
 //! supervisor, and the `node` runner. `main.rs` is only the argument parsing.
 
 pub mod bench;
+pub mod bench_recorder;
 pub mod bench_sim;
 pub mod flexibility;
 pub mod introspect;

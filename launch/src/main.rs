@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
 use echelon::{bench, introspect, manifest, node, registry, supervisor};
 use interfaces::runtime::Domain;
@@ -203,23 +203,11 @@ fn launch(
     };
     // Said on stderr, first, so that tools (and tests) can find the stack.
     eprintln!("echelon: stack {:?} in domain {}", manifest.name, domain);
-    let run_dir = std::env::temp_dir().join(format!("echelon-{domain}"));
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
-    let manifest_file = run_dir.join("manifest.toml");
-    std::fs::write(&manifest_file, manifest.to_toml_string())
-        .with_context(|| format!("write {}", manifest_file.display()))?;
-    let options = supervisor::LaunchOptions {
-        exe: std::env::current_exe().context("locate the echelon binary")?,
-        manifest_file,
-        domain,
-        grace: std::time::Duration::from_millis(grace_ms),
-    };
     if let Some(path) = recording {
         eprintln!("echelon: recording to {}", path.display());
     }
-    let outcome = supervisor::launch(manifest, &options);
-    let _ = std::fs::remove_dir_all(&run_dir);
-    let outcome = outcome?;
+    let outcome =
+        supervisor::run_stack(manifest, domain, std::time::Duration::from_millis(grace_ms))?;
     if let Some(path) = recording {
         summarise(path);
     }

@@ -103,7 +103,8 @@ struct Sink<T: RawMessage + std::fmt::Debug>(Subscription<T>);
 impl<T: RawMessage + std::fmt::Debug> RawSink for Sink<T> {
     fn drain(&self, out: &mut BTreeMap<u64, Vec<u8>>) -> Result<()> {
         self.0.for_each(|m| {
-            out.insert(m.header().stamp_ns, recorder::raw_bytes(m).to_vec());
+            // As the recorder stores them (trailing zeros left out), to compare.
+            out.insert(m.header().stamp_ns, recorder::stored_bytes(m).to_vec());
         })?;
         Ok(())
     }

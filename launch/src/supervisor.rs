@@ -75,6 +75,26 @@ struct Pending {
     at: Instant,
 }
 
+/// Runs `manifest` in `domain` as `echelon launch` does: the resolved manifest
+/// goes to a run directory the children read it from (removed afterwards),
+/// every child is this binary. Returns how the stack ended.
+pub fn run_stack(manifest: &Manifest, domain: Domain, grace: Duration) -> Result<Outcome> {
+    let run_dir = std::env::temp_dir().join(format!("echelon-{domain}"));
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
+    let manifest_file = run_dir.join("manifest.toml");
+    std::fs::write(&manifest_file, manifest.to_toml_string())
+        .with_context(|| format!("write {}", manifest_file.display()))?;
+    let options = LaunchOptions {
+        exe: std::env::current_exe().context("locate the echelon binary")?,
+        manifest_file,
+        domain,
+        grace,
+    };
+    let outcome = launch(manifest, &options);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    outcome
+}
+
 pub fn launch(manifest: &Manifest, options: &LaunchOptions) -> Result<Outcome> {
     let (events_tx, events) = mpsc::channel();
     let signals = forward_signals(events_tx.clone())?;

@@ -151,22 +151,26 @@ impl Serialize for RelativePoseEstimate {
 /// `{r}/leader_track`: published by the reconstructor once per tick (Algorithm 5.2,
 /// eq. 5.20), oldest pose first. Pose `i < len()` is the estimate of time
 /// `stamps_ns()[i]`. Entries at and beyond `len()` are always zero.
+///
+/// v2: the poses come last, so the unused part of a track is one run of zero
+/// bytes at the end of the message, which the recorder leaves out of the file
+/// (v1 had the stamps last).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("echelon/LeaderTrack/v1")]
+#[type_name("echelon/LeaderTrack/v2")]
 pub struct LeaderTrack {
     pub header: Header,
     count: u32,
     reserved: u32,
-    poses: [Pose2; LeaderTrack::MAX_POSES],
     stamps_ns: [u64; LeaderTrack::MAX_POSES],
+    poses: [Pose2; LeaderTrack::MAX_POSES],
 }
 
 message!(
     LeaderTrack,
-    "echelon/LeaderTrack/v1",
+    "echelon/LeaderTrack/v2",
     size = 32824,
-    fields = [header, count, reserved, poses, stamps_ns]
+    fields = [header, count, reserved, stamps_ns, poses]
 );
 
 impl LeaderTrack {

@@ -64,7 +64,7 @@ fn sizes_and_alignment() {
         ("echelon/BaseState/v1", 112, 8),
         ("echelon/BaseCommand/v1", 64, 8),
         ("echelon/RelativePoseEstimate/v1", 160, 8),
-        ("echelon/LeaderTrack/v1", 32824, 8),
+        ("echelon/LeaderTrack/v2", 32824, 8),
         ("echelon/Reference/v1", 104, 8),
         ("echelon/LocalisationPose/v1", 144, 8),
         ("echelon/FormationReference/v1", 104, 8),

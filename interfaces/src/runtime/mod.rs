@@ -31,7 +31,7 @@ pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake};
 pub use placement::{Placement, RobotInfo};
-pub use ports::{LOCKSTEP_INPUT_WAIT, Publication, Subscription};
+pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, Subscription};
 pub use realtime::RealtimeSettings;
 
 use crate::msg::{Message, SourceName};
@@ -193,14 +193,35 @@ impl Runtime {
         buffer: usize,
     ) -> Result<Subscription<T>, RuntimeError> {
         let (pubsub, event) = self.open_services(topic)?;
+        let polled = Self::polled(topic, pubsub, buffer)?;
+        let listener = retry_port(topic, "create a listener", || {
+            event.listener_builder().create()
+        })?;
+        Ok(Subscription::new(polled, listener))
+    }
+
+    /// Subscribes to `topic` without a listener: nothing wakes this process when
+    /// a message arrives; it reads when it chooses (see [`PolledSubscription`]).
+    /// Queue of `buffer` messages, as [`Runtime::subscribe_buffered`].
+    pub fn subscribe_polled<T: Message + Debug>(
+        &self,
+        topic: &TopicName<T>,
+        buffer: usize,
+    ) -> Result<PolledSubscription<T>, RuntimeError> {
+        let (pubsub, _event) = self.open_services(topic)?;
+        Self::polled(topic, pubsub, buffer)
+    }
+
+    fn polled<T: Message + Debug>(
+        topic: &TopicName<T>,
+        pubsub: ports::PubSubService<T>,
+        buffer: usize,
+    ) -> Result<PolledSubscription<T>, RuntimeError> {
         let buffer = buffer.clamp(1, topic.qos().max_buffer);
         let subscriber = retry_port(topic, "create a subscriber", || {
             pubsub.subscriber_builder().buffer_size(buffer).create()
         })?;
-        let listener = retry_port(topic, "create a listener", || {
-            event.listener_builder().create()
-        })?;
-        Ok(Subscription::new(topic, pubsub, subscriber, listener))
+        Ok(PolledSubscription::new(topic, pubsub, subscriber))
     }
 
     #[allow(clippy::type_complexity)]

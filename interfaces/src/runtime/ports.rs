@@ -80,29 +80,29 @@ impl<T: Message + Debug> Publication<T> {
     }
 }
 
-/// Receives `T` from one topic; its listener is what a WaitSet waits on.
-pub struct Subscription<T: Message + Debug> {
+/// Receives `T` from one topic, read when the node chooses: no wake-ups. What a
+/// [`Subscription`] is without its listener, for a consumer that is woken by
+/// another topic anyway (the lockstep recorder drains every topic at each tick),
+/// so publishers do not notify it, nor the kernel wake it, once per message.
+pub struct PolledSubscription<T: Message + Debug> {
     topic: String,
     service: PubSubService<T>,
     subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
 }
 
 pub(super) type PubSubService<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
-impl<T: Message + Debug> Subscription<T> {
+impl<T: Message + Debug> PolledSubscription<T> {
     pub(super) fn new(
         topic: &TopicName<T>,
         service: PubSubService<T>,
         subscriber: Subscriber<ipc::Service, T, ()>,
-        listener: Listener<ipc::Service>,
     ) -> Self {
-        Subscription {
+        PolledSubscription {
             topic: topic.as_str().to_owned(),
             service,
             subscriber,
-            listener,
         }
     }
 
@@ -119,6 +119,46 @@ impl<T: Message + Debug> Subscription<T> {
             count += 1;
         }
         Ok(count)
+    }
+
+    /// Drains the queue and returns a copy of the newest message, if any.
+    pub fn latest(&self) -> Result<Option<T>, RuntimeError> {
+        let mut newest = None;
+        self.for_each(|m| newest = Some(*m))?;
+        Ok(newest)
+    }
+
+    /// Publishers and subscribers (this one included) now on the topic.
+    pub fn port_counts(&self) -> (usize, usize) {
+        let dynamic = self.service.dynamic_config();
+        (
+            dynamic.number_of_publishers(),
+            dynamic.number_of_subscribers(),
+        )
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+}
+
+/// Receives `T` from one topic; its listener is what the event loop waits on.
+/// Reading ([`PolledSubscription::for_each`], `latest`, …) is through `Deref`.
+pub struct Subscription<T: Message + Debug> {
+    polled: PolledSubscription<T>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<T: Message + Debug> std::ops::Deref for Subscription<T> {
+    type Target = PolledSubscription<T>;
+    fn deref(&self) -> &PolledSubscription<T> {
+        &self.polled
+    }
+}
+
+impl<T: Message + Debug> Subscription<T> {
+    pub(super) fn new(polled: PolledSubscription<T>, listener: Listener<ipc::Service>) -> Self {
+        Subscription { polled, listener }
     }
 
     /// Drains the queue into `f` and, if nothing stamped `stamp_ns` or later has
@@ -153,13 +193,6 @@ impl<T: Message + Debug> Subscription<T> {
         }
     }
 
-    /// Drains the queue and returns a copy of the newest message, if any.
-    pub fn latest(&self) -> Result<Option<T>, RuntimeError> {
-        let mut newest = None;
-        self.for_each(|m| newest = Some(*m))?;
-        Ok(newest)
-    }
-
     /// Takes the pending wake-ups off the listener without blocking. The event
     /// loop does this before it hands a wake to the node, so a WaitSet never spins
     /// on a notification nobody consumed (research/iceoryx2.md §1.4).
@@ -177,20 +210,7 @@ impl<T: Message + Debug> Subscription<T> {
         Ok(woke)
     }
 
-    /// Publishers and subscribers (this one included) now on the topic.
-    pub fn port_counts(&self) -> (usize, usize) {
-        let dynamic = self.service.dynamic_config();
-        (
-            dynamic.number_of_publishers(),
-            dynamic.number_of_subscribers(),
-        )
-    }
-
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
-    }
-
-    pub fn topic(&self) -> &str {
-        &self.topic
     }
 }

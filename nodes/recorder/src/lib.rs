@@ -8,9 +8,12 @@
 //! - **raw**, topic `t` exactly, message encoding [`RAW_ENCODING`]: the message's
 //!   bytes as they were in shared memory (`#[repr(C)]`, little-endian, no padding),
 //!   with a schema named by the message's versioned type name
-//!   (`echelon/LaserScan/v1`) and the size in the channel metadata. This is what
-//!   replay and `echelon report` read back ([`decode`], [`read_raw`]); it loses
-//!   nothing, NaN and all.
+//!   (`echelon/LaserScan/v1`) and the size in the channel metadata (`size_of`).
+//!   Trailing zero bytes are left out (a payload may be shorter than `size_of`;
+//!   the missing end is zeros): the unused capacity of a scan or a leader track
+//!   is zeros by the messages' own contract, and most of their bytes. This is
+//!   what replay and `echelon report` read back ([`decode`], [`read_raw`]); it
+//!   loses nothing, NaN and all.
 //! - **views**, topic `/t` (and `/t/status`, `/t/pose`), JSON with a JSON Schema:
 //!   what Foxglove draws. Laser scans as `foxglove.LaserScan` in frame
 //!   `{r}/laser`; the leader estimate, reference and detection as
@@ -45,7 +48,7 @@
 //! `log_time` is when it was recorded: the stamp itself in lockstep (stack time),
 //! the monotonic "now" in real time. Log times never decrease (an earlier one is
 //! raised to the latest, which MCAP readers and Foxglove expect). Nothing reads
-//! the wall clock, channel ids come from an ordered map, zstd runs on one thread:
+//! the wall clock, channel ids come from an ordered map, compression runs on one thread:
 //! the same messages in the same order give the same bytes. In lockstep the
 //! [`Sequencer`] makes the order independent of arrival: per tick, by stamp, then
 //! by topic name.
@@ -149,16 +152,37 @@ pub fn raw_bytes<T: RawMessage>(msg: &T) -> &[u8] {
     unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), size_of::<T>()) }
 }
 
-/// A message back from its raw bytes; `None` if the length is not `size_of::<T>()`.
-/// The bytes may sit at any alignment (MCAP payloads are plain byte slices).
+/// The bytes of `msg` the file stores: all but its trailing zeros.
+pub fn stored_bytes<T: RawMessage>(msg: &T) -> &[u8] {
+    let bytes = raw_bytes(msg);
+    // Whole 32-byte blocks first (the OR of a block vectorises), then bytes.
+    let mut end = bytes.len();
+    while end >= 32 && bytes[end - 32..end].iter().fold(0, |acc, &b| acc | b) == 0 {
+        end -= 32;
+    }
+    let end = bytes[..end]
+        .iter()
+        .rposition(|&b| b != 0)
+        .map_or(0, |i| i + 1);
+    &bytes[..end]
+}
+
+/// A message back from its stored bytes (see [`stored_bytes`]: the end that is
+/// missing is zeros); `None` if there are more than `size_of::<T>()`. The bytes
+/// may sit at any alignment (MCAP payloads are plain byte slices).
 pub fn read_raw<T: RawMessage>(bytes: &[u8]) -> Option<T> {
-    if bytes.len() != size_of::<T>() {
+    if bytes.len() > size_of::<T>() {
         return None;
     }
-    // SAFETY: the slice holds exactly `size_of::<T>()` readable bytes;
-    // `read_unaligned` makes no alignment assumption; `T: RawMessage` makes every
-    // bit pattern a valid `T`.
-    Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<T>()) })
+    let mut value = std::mem::MaybeUninit::<T>::zeroed();
+    // SAFETY: `value` has room for `size_of::<T>()` ≥ `bytes.len()` bytes and does
+    // not overlap `bytes`; a `u8` copy needs no alignment. Every byte of `value`
+    // is then initialised (zeroed, then overwritten), and `T: RawMessage` makes
+    // every bit pattern a valid `T`.
+    unsafe {
+        std::ptr::copy_nonoverlapping(bytes.as_ptr(), value.as_mut_ptr().cast::<u8>(), bytes.len());
+        Some(value.assume_init())
+    }
 }
 
 /// A message of a recording as a `T`, if it is one: a raw channel whose schema is
@@ -261,16 +285,20 @@ pub struct RecordingOptions {
     /// The leader-track view (up to 1024 poses) is written at most this often in
     /// stack time (ns; 0 = every message). The raw channel keeps every message.
     pub track_view_interval_ns: u64,
+    /// The laser-scan views are written at most this often in stack time (ns;
+    /// 0 = every scan). The raw channel keeps every scan.
+    pub scan_view_interval_ns: u64,
     pub tf_source: TfSource,
 }
 
 impl Default for RecordingOptions {
     fn default() -> Self {
         RecordingOptions {
-            compression: Some(mcap::Compression::Zstd),
+            compression: Some(mcap::Compression::Lz4),
             chunk_size_bytes: 1024 * 1024,
             flush_interval_ns: 1_000_000_000,
-            track_view_interval_ns: 100_000_000,
+            track_view_interval_ns: 500_000_000,
+            scan_view_interval_ns: 100_000_000,
             tf_source: TfSource::GroundTruth,
         }
     }
@@ -542,7 +570,7 @@ impl<W: Write + Seek> Recording<W> {
             sequence: header.seq as u32,
         };
         let raw = self.reg.topic_entry::<T, W>(&mut self.out, topic)?.raw;
-        self.out.write(raw, &meta, raw_bytes(msg))?;
+        self.out.write(raw, &meta, stored_bytes(msg))?;
         self.out.raw_messages += 1;
         let mut cx = ViewCx::new(&mut self.out, &mut self.reg, topic, meta);
         msg.write_views(&mut cx)

@@ -1,10 +1,11 @@
 //! The IPC glue of the recorder: one subscriber per topic, the lockstep ordering
 //! and flow control, and finishing the file on the way out.
 //!
-//! Lockstep: every drained message waits in its topic's queue; when tick k + L of
-//! `sim/clock` has arrived (L = `commit_lag_ticks`), every queue is drained once
-//! more and tick k is written (see `sequencer`), then `recorder/progress` carries
-//! tick k. The simulator holds its next step while the recorder is more than its
+//! Lockstep: the recorder wakes on `sim/clock` only; when tick k + L has
+//! arrived (L = `commit_lag_ticks`), every queue is drained and tick k is written
+//! (see `sequencer`), then `recorder/progress` carries tick k. Waking once a tick
+//! rather than once a message (some 25 a tick in Table 5.1) is most of what keeps
+//! the recorder from slowing the stack. The simulator holds its next step while the recorder is more than its
 //! window behind, so no subscriber queue overflows and nothing is lost. Real time:
 //! every message is written as soon as it is drained, logged at the monotonic now,
 //! and the file is flushed every `flush_interval_ms` even when the stack is quiet.
@@ -20,8 +21,8 @@ use std::time::Duration;
 
 use interfaces::msg::Tick;
 use interfaces::runtime::{
-    Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, Runtime, RuntimeError, Subscription,
-    Wake,
+    Flow, LoopError, LoopExit, LoopSpec, Mode, PolledSubscription, Publication, Runtime,
+    RuntimeError, Subscription, Wake,
 };
 use interfaces::topic::{TopicName, names};
 
@@ -50,9 +51,25 @@ pub enum RecorderError {
 /// The queue sits in a `RefCell` because the event loop borrows the subscriber's
 /// listener for as long as it runs, while the loop body fills and empties queues.
 struct Port<T: Recordable + Debug> {
-    subscription: Subscription<T>,
+    input: Input<T>,
     queue: RefCell<TopicQueue<T>>,
     is_clock: bool,
+}
+
+/// How a port hears of new messages: woken by each (real time, and the clock in
+/// lockstep), or not at all (drained at each committed tick in lockstep).
+enum Input<T: Recordable + Debug> {
+    Woken(Box<Subscription<T>>),
+    Polled(PolledSubscription<T>),
+}
+
+impl<T: Recordable + Debug> Input<T> {
+    fn receiver(&self) -> &PolledSubscription<T> {
+        match self {
+            Input::Woken(s) => s,
+            Input::Polled(p) => p,
+        }
+    }
 }
 
 /// A [`Port`] of any message type.
@@ -61,6 +78,8 @@ trait AnyPort {
     fn add_input<'a>(&'a self, spec: LoopSpec<'a>) -> LoopSpec<'a>;
     /// Moves every arrived message into the queue; ticks also go to `sequencer`.
     fn drain(&self, sequencer: &mut Sequencer) -> Result<usize, RuntimeError>;
+    fn is_clock(&self) -> bool;
+    fn is_woken(&self) -> bool;
     fn front_stamp(&self) -> Option<u64>;
     fn write_front(&self, rec: &mut Recording<Sink>, log_time_ns: u64) -> Result<(), RecordError>;
     fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError>;
@@ -69,16 +88,19 @@ trait AnyPort {
 
 impl<T: Recordable + Debug> AnyPort for Port<T> {
     fn topic(&self) -> &str {
-        self.subscription.topic()
+        self.input.receiver().topic()
     }
 
     fn add_input<'a>(&'a self, spec: LoopSpec<'a>) -> LoopSpec<'a> {
-        spec.input(self.subscription.listener())
+        match &self.input {
+            Input::Woken(s) => spec.input(s.listener()),
+            Input::Polled(_) => spec,
+        }
     }
 
     fn drain(&self, sequencer: &mut Sequencer) -> Result<usize, RuntimeError> {
         let mut queue = self.queue.borrow_mut();
-        self.subscription.for_each(|msg| {
+        self.input.receiver().for_each(|msg| {
             if self.is_clock
                 && let Some(tick) = msg.as_tick()
             {
@@ -86,6 +108,14 @@ impl<T: Recordable + Debug> AnyPort for Port<T> {
             }
             queue.push(msg);
         })
+    }
+
+    fn is_clock(&self) -> bool {
+        self.is_clock
+    }
+
+    fn is_woken(&self) -> bool {
+        matches!(self.input, Input::Woken(_))
     }
 
     fn front_stamp(&self) -> Option<u64> {
@@ -133,11 +163,16 @@ fn open<T: Recordable + Debug>(
     topic: &TopicName<T>,
     params: &RecorderParams,
 ) -> Result<Box<dyn AnyPort>, RuntimeError> {
-    let subscription = rt.subscribe_buffered(topic, params.subscriber_buffer)?;
+    let is_clock = topic.as_str() == names::CLOCK.name().as_str();
+    let input = if is_clock || rt.mode() != Mode::Lockstep {
+        Input::Woken(Box::new(rt.subscribe_buffered(topic, params.subscriber_buffer)?))
+    } else {
+        Input::Polled(rt.subscribe_polled(topic, params.subscriber_buffer)?)
+    };
     Ok(Box::new(Port {
-        subscription,
+        input,
         queue: RefCell::new(TopicQueue::new(topic.as_str(), params.staging_capacity)),
-        is_clock: topic.as_str() == names::CLOCK.name().as_str(),
+        is_clock,
     }))
 }
 
@@ -212,18 +247,24 @@ pub fn run(
 
     // Allocated once: the sequencer's view of the ports.
     let mut staged: Vec<Staged<'_>> = ports.iter().map(|p| Staged(p.as_ref())).collect();
+    // The ports the loop waits on, by input index: in lockstep the clock alone
+    // (every other queue is drained when a tick is committed), in real time all.
+    let woken: Vec<&dyn AnyPort> = ports
+        .iter()
+        .map(|p| p.as_ref())
+        .filter(|p| p.is_woken())
+        .collect();
     let mut spec = LoopSpec::new();
-    for port in &ports {
+    for port in &woken {
         spec = port.add_input(spec);
     }
     if !lockstep {
         spec = spec.interval(Duration::from_millis(params.flush_interval_ms));
     }
-    let clock_topic = names::CLOCK.name();
     let looped = rt.run_loop(spec, |wake| {
         match wake {
             Wake::Input(i) => {
-                if let Some(port) = ports.get(i) {
+                if let Some(port) = woken.get(i) {
                     port.drain(&mut sequencer)?;
                 }
                 let written = if lockstep {
@@ -234,7 +275,7 @@ pub fn run(
                     // new ticks: a tick drained here could be committed before
                     // its own messages are off their queues, which would make
                     // the file depend on scheduling. They wait for their wake.
-                    for port in ports.iter().filter(|p| p.topic() != clock_topic.as_str()) {
+                    for port in ports.iter().filter(|p| !p.is_clock()) {
                         port.drain(&mut sequencer)?;
                     }
                     sequencer.commit_ready(&mut staged, &mut rec)?

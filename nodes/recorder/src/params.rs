@@ -11,7 +11,12 @@ use crate::{RecordingOptions, TfSource};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CompressionKind {
-    /// zstd at its default level, on the recorder's own thread.
+    /// LZ4 (frame format), on the recorder's own thread: the default. Several
+    /// times cheaper than zstd per byte, so the recorder keeps up with a
+    /// CPU-bound lockstep stack (research/mcap_urdf.md: Foxglove reads both).
+    Lz4,
+    /// zstd at its default level: about a third smaller files, at several times
+    /// the CPU (for archiving, or where the disk is the bottleneck).
     Zstd,
     None,
 }
@@ -33,6 +38,9 @@ pub struct RecorderParams {
     /// The leader-track view (up to 1024 poses) at most this often, ms of stack
     /// time (0: every message). The raw channel keeps every message.
     pub leader_track_view_interval_ms: u64,
+    /// The laser-scan views (Foxglove's LaserScan, JSON) at most this often, ms of
+    /// stack time (0: every scan). The raw channel keeps every scan.
+    pub scan_view_interval_ms: u64,
     /// Lockstep: tick k is written (and `recorder/progress` says k) once tick
     /// k + this has arrived; 2 covers every stage on a command path (see
     /// `sequencer`). The simulator's window must be larger than this.
@@ -48,10 +56,11 @@ impl Default for RecorderParams {
     fn default() -> Self {
         RecorderParams {
             path: PathBuf::from("recording.mcap"),
-            compression: CompressionKind::Zstd,
+            compression: CompressionKind::Lz4,
             chunk_size_kib: 1024,
             flush_interval_ms: 1000,
-            leader_track_view_interval_ms: 100,
+            leader_track_view_interval_ms: 500,
+            scan_view_interval_ms: 100,
             commit_lag_ticks: 2,
             subscriber_buffer: 64,
             staging_capacity: 16,
@@ -98,6 +107,12 @@ impl RecorderParams {
             0,
             60_000,
         )?;
+        check(
+            "scan_view_interval_ms",
+            self.scan_view_interval_ms,
+            0,
+            60_000,
+        )?;
         check("commit_lag_ticks", self.commit_lag_ticks as u64, 1, 32)?;
         check("subscriber_buffer", self.subscriber_buffer as u64, 1, 64)?;
         check("staging_capacity", self.staging_capacity as u64, 1, 4096)?;
@@ -109,12 +124,14 @@ impl RecorderParams {
     pub fn recording_options(&self, tf_source: TfSource) -> RecordingOptions {
         RecordingOptions {
             compression: match self.compression {
+                CompressionKind::Lz4 => Some(mcap::Compression::Lz4),
                 CompressionKind::Zstd => Some(mcap::Compression::Zstd),
                 CompressionKind::None => None,
             },
             chunk_size_bytes: self.chunk_size_kib * 1024,
             flush_interval_ns: self.flush_interval_ms * 1_000_000,
             track_view_interval_ns: self.leader_track_view_interval_ms * 1_000_000,
+            scan_view_interval_ns: self.scan_view_interval_ms * 1_000_000,
             tf_source,
         }
     }

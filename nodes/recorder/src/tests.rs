@@ -528,8 +528,8 @@ fn round_trip_channels_counts_times_and_raw_payloads() {
             assert_eq!(m.publish_time, original.stamp(), "{topic}");
             assert_eq!(m.log_time, original.stamp(), "{topic}");
             assert_eq!(
-                &m.data[..],
-                &original.bytes()[..],
+                unstored(&m.data, original.bytes().len()),
+                original.bytes(),
                 "{topic}: payload differs"
             );
         }
@@ -588,7 +588,8 @@ fn round_trip_channels_counts_times_and_raw_payloads() {
         assert_eq!(schema_of(topic), schema, "{topic}");
     }
     let n = ticks as usize;
-    assert_eq!(views["/f1/scan"], n);
+    // Scan views at most every 100 ms: three ticks are 99.99 ms, so every 4th.
+    assert_eq!(views["/f1/scan"], n.div_ceil(4));
     assert_eq!(views[TF_TOPIC], n);
     assert_eq!(views["/leader/truth"], n);
     assert_eq!(views[WORLD_TOPIC], 1);
@@ -602,9 +603,9 @@ fn round_trip_channels_counts_times_and_raw_payloads() {
         views["/f1/leader_detection/pose"],
         (0..ticks).filter(|k| k % 7 != 3).count()
     );
-    // The track view: every 100 ms of stack time (every 4th tick at 33.3 ms:
-    // 0, 133.3, 266.7 ms, ... since 3 ticks are 99.99 ms).
-    assert_eq!(views["/f1/leader_track"], n.div_ceil(4));
+    // The track view: every 500 ms of stack time (every 16th tick at 33.3 ms:
+    // 0, 533.3, 1066.7 ms, ... since 15 ticks are 499.99 ms).
+    assert_eq!(views["/f1/leader_track"], n.div_ceil(16));
     assert!(!views.contains_key("/sim/clock"));
 
     // Log times never decrease (file order = log-time order).
@@ -696,7 +697,11 @@ fn laser_scan_view_is_a_foxglove_laser_scan() {
         .collect();
     assert_eq!(required, foxglove_required);
 
-    let (bytes, _) = record_stack(3, 0, false, &RecordingOptions::default());
+    let every_scan = RecordingOptions {
+        scan_view_interval_ns: 0,
+        ..RecordingOptions::default()
+    };
+    let (bytes, _) = record_stack(3, 0, false, &every_scan);
     let m = all_messages(&bytes)
         .into_iter()
         .filter(|m| m.channel.topic == "/f1/scan")
@@ -720,7 +725,14 @@ fn laser_scan_view_is_a_foxglove_laser_scan() {
     for i in 0..401 {
         match original.range_m(i) {
             Some(r) => {
-                assert_eq!(ranges[i].as_f64().unwrap() as f32, r);
+                // To the millimetre, as the shortest decimal of that f32.
+                let shown = ranges[i].as_f64().unwrap();
+                assert!(
+                    (shown - f64::from(r)).abs() <= 0.0005 + 1e-6,
+                    "{shown} for {r}"
+                );
+                let mm = shown * 1000.0;
+                assert!((mm - mm.round()).abs() < 1e-6, "{shown}");
                 assert_eq!(intensities[i], 1.0);
             }
             None => {
@@ -871,7 +883,7 @@ fn chunks_are_cut_at_every_second_of_stack_time() {
             c.message_start_time / 1_000_000_000,
             c.message_end_time / 1_000_000_000
         );
-        assert_eq!(c.compression, "zstd");
+        assert_eq!(c.compression, "lz4");
     }
 }
 
@@ -938,7 +950,7 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_its_last_flush() {
         .collect();
     for (m, (topic, original)) in raw.iter().zip(&originals) {
         assert_eq!(&m.channel.topic, topic);
-        assert_eq!(&m.data[..], &original.bytes()[..]);
+        assert_eq!(unstored(&m.data, original.bytes().len()), original.bytes());
     }
     assert_eq!(
         raw.len(),
@@ -993,11 +1005,53 @@ fn read_raw_checks_the_size_and_copes_with_any_alignment() {
     let back: BaseCommand = read_raw(&shifted[1..]).unwrap();
     assert_eq!(raw_bytes(&back), bytes); // NaN and all
     assert_eq!(back.header, cmd.header);
-    assert!(read_raw::<BaseCommand>(&bytes[1..]).is_none());
-    assert!(read_raw::<LeaderDetection>(bytes).is_none());
+    // More bytes than the type has: not this type.
+    assert!(read_raw::<Tick>(&[bytes, &[1u8][..]].concat()).is_none());
+    assert!(read_raw::<BaseCommand>(raw_bytes(&LeaderDetection::empty())).is_none());
     // Size alone cannot tell types apart (a Tick is 64 bytes too): `decode` also
     // checks the channel's schema name.
     assert_eq!(size_of::<Tick>(), size_of::<BaseCommand>());
+}
+
+/// A stored raw payload back to the message's `size` bytes (the trailing zeros
+/// the file leaves out), after checking it is not longer.
+fn unstored(data: &[u8], size: usize) -> Vec<u8> {
+    assert!(
+        data.len() <= size,
+        "{} stored bytes of a {size}-byte message",
+        data.len()
+    );
+    let mut full = data.to_vec();
+    full.resize(size, 0);
+    full
+}
+
+#[test]
+fn stored_bytes_leave_out_exactly_the_trailing_zeros() {
+    // A scan of 3 beams: ranges are last, so everything after beam 2 is zeros.
+    let mut scan = LaserScan::empty();
+    scan.header = header(7, 3, "sim");
+    for r in [1.5f32, 0.0, 2.25] {
+        scan.push(r, r > 0.0).unwrap();
+    }
+    let stored = stored_bytes(&scan);
+    let full = raw_bytes(&scan);
+    assert!(stored.len() < full.len() / 2);
+    assert_eq!(stored, &full[..stored.len()]);
+    assert!(full[stored.len()..].iter().all(|&b| b == 0));
+    assert_ne!(stored.last(), Some(&0));
+    let back: LaserScan = read_raw(stored).unwrap();
+    assert_eq!(raw_bytes(&back), full);
+    // Every length of trailing zero run, across the 32-byte blocks.
+    let ones = [0xffu8; size_of::<BaseCommand>()];
+    for n in 0..=size_of::<BaseCommand>() {
+        let keep = ones.len() - n;
+        let cmd: BaseCommand = read_raw(&ones[..keep]).unwrap();
+        let stored = stored_bytes(&cmd);
+        assert_eq!(stored.len(), keep, "n = {n}");
+        let back: BaseCommand = read_raw(stored).unwrap();
+        assert_eq!(raw_bytes(&back), raw_bytes(&cmd));
+    }
 }
 
 #[test]

@@ -81,6 +81,21 @@ impl<'a, W: Write + Seek> ViewCx<'a, W> {
         Ok(&mut self.entry()?.state)
     }
 
+    /// Whether a throttled view is due at `stamp_ns`: the first message, then the
+    /// first at least `interval_ns` of stack time after the last one written
+    /// (0: every message). Stack time, so the choice is deterministic.
+    fn view_due(&mut self, stamp_ns: u64, interval_ns: u64) -> Result<bool, RecordError> {
+        let state = self.state()?;
+        if state
+            .last_view_ns
+            .is_some_and(|last| stamp_ns < last.saturating_add(interval_ns))
+        {
+            return Ok(false);
+        }
+        state.last_view_ns = Some(stamp_ns);
+        Ok(true)
+    }
+
     /// View channel `slot` of this topic (`/{topic}{suffix}`), registered on first use.
     fn view(&mut self, slot: usize, suffix: &str, kind: SchemaKind) -> Result<u16, RecordError> {
         let entry = self.reg.topics.get_mut(self.topic).ok_or_else(|| {
@@ -344,9 +359,16 @@ struct LaserScanView<'a, R: Serialize, I: Serialize> {
 /// robot of the setup without a laser mount). Foxglove's LaserScan has no range
 /// limits or validity (its renderer draws every range) and JSON has no NaN, so an
 /// invalid beam is range 0 (a point at the sensor) and intensity 0; valid beams
-/// have intensity 1 (colour by intensity to tell them apart).
+/// have intensity 1 (colour by intensity to tell them apart). At most every
+/// [`crate::RecordingOptions::scan_view_interval_ns`] of stack time, ranges
+/// rounded to the millimetre (the UTM-30LX's resolution): a view to look at,
+/// the raw channel keeps every scan exactly.
 impl Recordable for LaserScan {
     fn write_views<W: Write + Seek>(&self, cx: &mut ViewCx<'_, W>) -> Result<(), RecordError> {
+        let interval = cx.reg.options.scan_view_interval_ns;
+        if !cx.view_due(self.header.stamp_ns, interval)? {
+            return Ok(());
+        }
         let ch = cx.view(0, "", SchemaKind::LaserScan)?;
         let n = self.len();
         let timestamp = cx.stamp();
@@ -365,7 +387,7 @@ impl Recordable for LaserScan {
                     pose: Pose::IDENTITY,
                     start_angle: self.angle_min_rad,
                     end_angle: self.angle_rad(n.saturating_sub(1)),
-                    ranges: SeqOf(move || (0..n).map(|i| self.range_m(i).unwrap_or(0.0))),
+                    ranges: SeqOf(move || (0..n).map(|i| self.range_m(i).map_or(0.0, round_to_mm))),
                     intensities: SeqOf(move || {
                         (0..n).map(|i| if self.is_valid(i) { 1.0f32 } else { 0.0 })
                     }),
@@ -374,6 +396,12 @@ impl Recordable for LaserScan {
             w.json(&value)
         })
     }
+}
+
+/// A range rounded to the millimetre, as the shortest decimal that reads back
+/// as that f32 (`1.234`, not `1.2339999675750732`): a third of the JSON.
+fn round_to_mm(range_m: f32) -> f32 {
+    (range_m * 1000.0).round() / 1000.0
 }
 
 #[derive(Serialize)]
@@ -599,16 +627,10 @@ impl Recordable for RelativePoseEstimate {
 /// poses a message: every tick would dominate the file).
 impl Recordable for LeaderTrack {
     fn write_views<W: Write + Seek>(&self, cx: &mut ViewCx<'_, W>) -> Result<(), RecordError> {
-        let stamp = self.header.stamp_ns;
         let interval = cx.reg.options.track_view_interval_ns;
-        let state = cx.state()?;
-        if state
-            .last_view_ns
-            .is_some_and(|last| stamp < last.saturating_add(interval))
-        {
+        if !cx.view_due(self.header.stamp_ns, interval)? {
             return Ok(());
         }
-        state.last_view_ns = Some(stamp);
         let ch = cx.view(0, "", SchemaKind::PosesInFrame)?;
         let timestamp = cx.stamp();
         cx.emit(ch, |_, entry, w| {
