@@ -408,9 +408,6 @@ impl<C: Connector> Device<C> {
             Ok(mapped) => {
                 let stamp =
                     (mapped.stamp_ns + beam0_offset).saturating_sub(ns(self.config.latency));
-                if let State::Streaming { last_frame_ns } = &mut self.state {
-                    *last_frame_ns = now;
-                }
                 let age = now.saturating_sub(stamp);
                 if age > ns(self.config.max_age) + acquisition {
                     self.stats.stale_dropped += 1;
@@ -419,7 +416,12 @@ impl<C: Connector> Device<C> {
                         mapped.device_ms,
                         age / 1_000_000
                     );
+                    // Not a sign of life: a link that only delivers old
+                    // frames times out and is restarted (its backlog drained).
                     return false;
+                }
+                if let State::Streaming { last_frame_ns } = &mut self.state {
+                    *last_frame_ns = now;
                 }
                 self.scan.stamp_ns = stamp;
                 self.scan.device_ms = mapped.device_ms;
@@ -506,7 +508,6 @@ impl<C: Connector> Device<C> {
     fn disconnect(&mut self) {
         self.link = None;
         self.framer.clear();
-        self.sync.reset();
         self.errors.clear();
         let now = (self.clock)();
         self.state = State::Disconnected {
@@ -556,20 +557,64 @@ impl<C: Connector> Device<C> {
             self.read_identity();
         }
         self.query_status();
+        self.calibrate_time();
         self.start_stream()
+    }
+
+    /// TM0, TM1 × 3, TM2 with the sensor idle: the reading of the shortest
+    /// round trip seeds the time mapping (§1.10 item 4, recommendation). A
+    /// failure only costs the calibration (TM2 is sent in any case, so the
+    /// sensor is never left in time-adjust mode).
+    fn calibrate_time(&mut self) {
+        let mut best: Option<(u64, u32, f64)> = None;
+        if self
+            .request_reply(Command::TimeAdjust(TimeAdjust::Enter))
+            .is_ok()
+        {
+            for _ in 0..3 {
+                let sent = (self.clock)();
+                let Ok(message) = self.request_reply(Command::TimeAdjust(TimeAdjust::Read)) else {
+                    break;
+                };
+                let received = (self.clock)();
+                let reading = codec::parse_frame(&message).ok().and_then(|f| {
+                    let line = f.lines().next()?;
+                    codec::decode(codec::checked_line(line).ok()?).ok()
+                });
+                let round_trip = received - sent;
+                if let Some(raw) = reading
+                    && best.is_none_or(|(rt, _, _)| round_trip < rt)
+                {
+                    best = Some((round_trip, raw, (sent as f64 + received as f64) / 2.0));
+                }
+            }
+        }
+        if let Err(e) = self.request_reply(Command::TimeAdjust(TimeAdjust::Leave)) {
+            tracing::warn!("TM2 failed: {e}");
+        }
+        match best {
+            Some((round_trip, raw, host)) => {
+                tracing::debug!("time calibration: round trip {} µs", round_trip / 1000);
+                self.sync.calibrate(raw, host);
+            }
+            None => tracing::warn!("no time calibration (TM); stamps from frame arrival only"),
+        }
     }
 
     /// LF, drain, QT; recovers a running stream, time-adjust mode and SCIP 1.1
     /// (§1.11 step 1, §1.14 item 7).
     fn probe(&mut self) -> Result<(), DeviceError> {
         self.send_raw(b"\n")?;
-        self.drain()?;
+        // More than a reply's worth of bytes while draining: a stream is
+        // still running (§1.11: urg_library's "echo mismatch" case).
+        let mut running = self.drain()? > 64;
         for _attempt in 0..3 {
             self.send(Command::Quit)?;
             let (message, skipped) = self.await_reply(b"QT", "QT")?;
-            if skipped > 0 {
+            if running || skipped > 0 {
+                running = false;
                 self.stats.streams_found_running += 1;
-                tracing::info!("the sensor was still streaming ({skipped} frames): stopped it");
+                tracing::info!("the sensor was still streaming: stopped it (QT)");
             }
             let status = codec::parse_frame(&message)
                 .map(|f| f.status)
@@ -682,20 +727,29 @@ impl<C: Connector> Device<C> {
         self.stream_echo.truncate(13);
         self.send(command)?;
         let echo = self.stream_echo.clone();
-        let (message, _) = self.await_reply(&echo, "MD")?;
-        let status = codec::parse_frame(&message)
-            .map(|f| f.status)
-            .map_err(|source| DeviceError::Codec {
-                command: "MD",
-                source,
-            })?;
+        // Data frames of a stream that is still stopping share the echo:
+        // the acknowledgement is the reply whose status is not 99.
+        let status = loop {
+            let (message, _) = self.await_reply(&echo, "MD")?;
+            let status = codec::parse_frame(&message)
+                .map(|f| f.status)
+                .map_err(|source| DeviceError::Codec {
+                    command: "MD",
+                    source,
+                })?;
+            if status != Status::DATA {
+                break status;
+            }
+        };
         if !status.is_ok() {
             return Err(DeviceError::Refused {
                 command: "MD",
                 status,
             });
         }
-        self.sync.reset();
+        // The time mapping is kept: the sensor's timer runs on through QT
+        // and reconnects, and anything else (a power cycle, RS) shows as a
+        // warp and re-seeds it (timesync).
         self.errors.clear();
         Ok(())
     }
@@ -728,11 +782,13 @@ impl<C: Connector> Device<C> {
         Ok(n)
     }
 
-    /// Discards input until `drain_quiet` of silence (or `drain_max`).
-    fn drain(&mut self) -> Result<(), DeviceError> {
+    /// Discards input until `drain_quiet` of silence (or `drain_max`);
+    /// returns how many bytes were discarded.
+    fn drain(&mut self) -> Result<usize, DeviceError> {
         let start = (self.clock)();
         let end = start + ns(self.config.drain_max);
         let mut quiet_since = start;
+        let mut discarded = 0;
         loop {
             let now = (self.clock)();
             if now >= end || now - quiet_since >= ns(self.config.drain_quiet) {
@@ -742,11 +798,12 @@ impl<C: Connector> Device<C> {
             let n = self.fill(Duration::from_nanos(wait))?;
             if n > 0 {
                 quiet_since = (self.clock)();
+                discarded += n;
             }
             self.framer.clear();
         }
         self.framer.clear();
-        Ok(())
+        Ok(discarded)
     }
 
     /// Sends `command` and waits for its reply (skipping other frames).

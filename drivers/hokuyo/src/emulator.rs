@@ -418,7 +418,7 @@ impl Wire {
 
 /// The output the sensor holds back when the host does not read (a real one
 /// stalls on its USB buffer; frames beyond this are dropped).
-const MAX_PENDING_OUTPUT: usize = 64 * 1024;
+const MAX_PENDING_OUTPUT: usize = 8 * 1024;
 
 struct Stream {
     request: ScanRequest,
@@ -506,7 +506,11 @@ impl Sensor {
             if let Some(fd) = wire.fd() {
                 let mut pfd = libc::pollfd {
                     fd,
-                    events: libc::POLLIN,
+                    events: if self.output.is_empty() {
+                        libc::POLLIN
+                    } else {
+                        libc::POLLIN | libc::POLLOUT
+                    },
                     revents: 0,
                 };
                 // SAFETY: one valid pollfd.
@@ -586,12 +590,18 @@ impl Sensor {
         if self.output.is_empty() || !wire.connected() {
             return;
         }
-        match wire.write(&self.output) {
-            Ok(n) => {
-                self.output.drain(..n);
+        let mut written = 0;
+        while written < self.output.len() {
+            match wire.write(&self.output[written..]) {
+                Ok(0) => break,
+                Ok(n) => written += n,
+                Err(_) => {
+                    written = self.output.len();
+                    break;
+                }
             }
-            Err(_) => self.output.clear(),
         }
+        self.output.drain(..written);
     }
 
     fn handle_input(&mut self, now: u64) {

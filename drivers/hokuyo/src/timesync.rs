@@ -11,12 +11,14 @@
 //!   the offset is lower) and creeps up slowly (gain `drift_gain`) to follow a
 //!   device clock that runs slow: drift smoothing without the bias of a plain
 //!   mean (urg_node2's EMA, §1.10 item 3).
-//! - **Warps**: a device advance that the host clock cannot explain (a clock
-//!   reset, `RS`, garbage, or a backwards jump, which masks to ≈16 777 s) is a
-//!   warp: the mapping is re-seeded. A frame later than `warp_ns` behind the
-//!   prediction was delayed (a stale frame): it keeps its true, old stamp, so
-//!   the caller's age check drops it; only a long run of such frames means the
-//!   offset itself moved, and re-seeds.
+//! - **Warps**: a frame that arrives more than `warp_ns` *before* the offset
+//!   says its data existed shows a device clock that jumped (a reset, `RS`,
+//!   garbage, or a backwards jump, which masks to ≈16 777 s): the mapping is
+//!   re-seeded. A frame more than `warp_ns` *after* the prediction was
+//!   delayed (a stale frame): it keeps its true, old stamp, so the caller's
+//!   age check drops it. Only a long run of such frames arriving at the
+//!   normal rate (not in the burst of a backlog) means the offset itself
+//!   moved, and re-seeds.
 //! - After a seed, the first `warm_up` frames only train the offset and are
 //!   not published: the seed sample alone cannot tell a delayed frame from a
 //!   fresh one.
@@ -89,6 +91,8 @@ pub struct ClockSync {
     late_streak: u32,
     last_stamp_ns: u64,
     warps: u64,
+    /// A TM1 reading taken with the sensor idle: (raw device ms, host ns).
+    calibration: Option<(u32, f64)>,
 }
 
 impl ClockSync {
@@ -103,6 +107,7 @@ impl ClockSync {
             late_streak: 0,
             last_stamp_ns: 0,
             warps: 0,
+            calibration: None,
         }
     }
 
@@ -123,12 +128,45 @@ impl ClockSync {
         self.offset_ns
     }
 
+    /// A time-adjust reading (`TM1`, §1.5, §1.10 item 4) taken while idle:
+    /// the device read `raw_ms` at host time `host_ns` (the middle of the
+    /// shortest round trip). The next seed uses it, so a stream whose first
+    /// frames already arrive late (a backlog on the link) is recognised as
+    /// late instead of defining the offset.
+    pub fn calibrate(&mut self, raw_ms: u32, host_ns: f64) {
+        self.calibration = Some((raw_ms & MASK, host_ns));
+    }
+
     fn seed(&mut self, raw: u32, host_ns: u64, acquisition_ns: u64) {
+        // The unwrapped device time goes on from where it was (a re-seed
+        // starts a new stretch of it, never an earlier one).
+        self.device_ms = match self.last_raw {
+            Some(_) => self.device_ms + 1,
+            None if self.last_stamp_ns > 0 => self.device_ms + 1,
+            None => u64::from(raw),
+        };
         self.last_raw = Some(raw);
         self.last_host_ns = host_ns;
-        self.device_ms = u64::from(raw);
-        self.offset_ns =
-            host_ns as f64 - (u64::from(raw) * NS_PER_MS) as f64 - acquisition_ns as f64;
+        let ms = NS_PER_MS as f64;
+        let base = self.device_ms as f64 * ms;
+        let sample = host_ns as f64 - base - acquisition_ns as f64;
+        self.offset_ns = match self.calibration.take() {
+            Some((tm_raw, tm_host)) => {
+                // The calibration in this seed's device coordinates (wrap-safe).
+                let since = f64::from(raw.wrapping_sub(tm_raw) & MASK);
+                let calibrated = tm_host + since * ms - base;
+                // A frame cannot arrive before its data existed: a sample
+                // below the calibration means the calibration is wrong
+                // (§4.1 #4, §1.10: buggy firmware); one far above it is a
+                // late frame, and the calibration stands.
+                if sample < calibrated - 5.0 * ms {
+                    sample
+                } else {
+                    calibrated
+                }
+            }
+            None => sample,
+        };
         self.warm_up_left = self.config.warm_up;
         self.late_streak = 0;
     }
@@ -152,7 +190,14 @@ impl ClockSync {
             return Err(SyncError::Repeated { raw_ms: raw });
         }
         let host_elapsed = host_ns.saturating_sub(self.last_host_ns);
-        if delta_ms * NS_PER_MS > host_elapsed + self.config.warp_ns {
+        let device_ms = self.device_ms + delta_ms;
+        let device_ns = (device_ms * NS_PER_MS) as f64;
+        let sample = host_ns as f64 - device_ns - acquisition_ns as f64;
+        let warp = self.config.warp_ns as f64;
+        // Arrived long before its data can have existed, by the offset so
+        // far: the device clock jumped (forwards, or backwards, which masks
+        // to a huge advance).
+        if sample < self.offset_ns - warp {
             self.warps += 1;
             self.seed(raw, host_ns, acquisition_ns);
             self.warm_up_left = self.warm_up_left.saturating_sub(1);
@@ -163,14 +208,17 @@ impl ClockSync {
         }
         self.last_raw = Some(raw);
         self.last_host_ns = host_ns;
-        self.device_ms += delta_ms;
-        let device_ns = (self.device_ms * NS_PER_MS) as f64;
-        let sample = host_ns as f64 - device_ns - acquisition_ns as f64;
+        self.device_ms = device_ms;
         if sample < self.offset_ns {
             self.offset_ns = sample;
             self.late_streak = 0;
-        } else if sample - self.offset_ns > self.config.warp_ns as f64 {
-            self.late_streak += 1;
+        } else if sample - self.offset_ns > warp {
+            // Late. Frames of a backlog arrive in a burst (host spacing well
+            // below device spacing) and never move the offset; only late
+            // frames arriving at the normal rate for a while mean it moved.
+            if host_elapsed * 2 >= delta_ms * NS_PER_MS {
+                self.late_streak += 1;
+            }
             if self.late_streak > self.config.late_limit {
                 let streak = self.late_streak;
                 self.warps += 1;
@@ -320,6 +368,38 @@ mod tests {
         // The offset was not dragged up by it: the next frames are on time too.
         let (true_next, next) = out[21];
         assert!((next.unwrap().stamp_ns as i64 - true_next as i64).abs() < 2_000_000);
+    }
+
+    #[test]
+    fn with_a_calibration_a_backlog_from_the_first_frame_is_recognised_as_late() {
+        let mut sync = ClockSync::new(SyncConfig::default());
+        // TM1 read device 1000 ms at host 1 s exactly; the stream's frames
+        // then arrive 600 ms late from the very first one.
+        sync.calibrate(1000, 1_000_000_000.0);
+        let out = run(&mut sync, 1100, 6, 1_100_000_000, 0.0, |_| 600_000_000);
+        for (true_ns, mapped) in &out[2..] {
+            let m = mapped.unwrap();
+            assert!(
+                (m.stamp_ns as i64 - *true_ns as i64).abs() < 1_000_000,
+                "true, old stamp"
+            );
+        }
+        // Without the calibration the same frames would look fresh.
+        let mut blind = ClockSync::new(SyncConfig::default());
+        let out = run(&mut blind, 1100, 6, 1_100_000_000, 0.0, |_| 600_000_000);
+        let (true_ns, mapped) = out[5];
+        assert!(mapped.unwrap().stamp_ns > true_ns + 500_000_000);
+    }
+
+    #[test]
+    fn a_calibration_contradicted_by_the_frames_is_dropped() {
+        let mut sync = ClockSync::new(SyncConfig::default());
+        // A reading 400 ms too late (a buggy TM): frames arrive "before"
+        // their data existed by its account, so the frames define the offset.
+        sync.calibrate(1000, 1_400_000_000.0);
+        let out = run(&mut sync, 1100, 6, 1_100_000_000, 0.0, |_| 1_000_000);
+        let (true_ns, mapped) = out[5];
+        assert!((mapped.unwrap().stamp_ns as i64 - true_ns as i64).abs() < 2_000_000);
     }
 
     #[test]
