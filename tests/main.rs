@@ -9,6 +9,7 @@
 
 mod support;
 
+mod hokuyo;
 mod record;
 mod scenario;
 mod sim;

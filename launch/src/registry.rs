@@ -57,6 +57,12 @@ impl NodeParams for estimator::Params {
     }
 }
 
+impl NodeParams for hokuyo::params::HokuyoParams {
+    fn validate(&self) -> Result<(), String> {
+        hokuyo::params::HokuyoParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -208,6 +214,30 @@ pub const KINDS: &[NodeKind] = &[
             let names: Vec<&String> = manifest.robots.keys().collect();
             let topics = recorder::TopicList::stack(&names);
             Ok(recorder::node::run(rt, &params, setup, &topics)?)
+        },
+        check_stack: None,
+    },
+    NodeKind {
+        name: "hokuyo",
+        summary: "Hokuyo UTM-30LX laser driver (SCIP 2.0 over serial or TCP): {robot}/scan",
+        check_params: check::<hokuyo::params::HokuyoParams>,
+        run: |rt, cx| {
+            let mut params: hokuyo::params::HokuyoParams = parse(&cx.params)?;
+            let robot = cx
+                .robot
+                .as_deref()
+                .context("the hokuyo driver runs for a robot: give the process `robot = \"…\"`")?;
+            // The beam window comes from the robot's URDF unless the
+            // manifest gives one.
+            if params.angle_min_deg.is_none()
+                && params.angle_max_deg.is_none()
+                && let Some((min, max)) =
+                    crate::scenario::laser_limits(cx.manifest.as_ref(), Some(robot))?
+            {
+                params.angle_min_deg = Some(min.to_degrees());
+                params.angle_max_deg = Some(max.to_degrees());
+            }
+            Ok(hokuyo::node::run(rt, &params, robot)?)
         },
         check_stack: None,
     },

@@ -76,15 +76,29 @@ pub fn placement(
     })
 }
 
-/// The laser's mount on `robot`, from its URDF.
-pub fn laser_mount(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<Option<Pose2>> {
+/// The laser of `robot`, from its URDF.
+fn laser(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<Option<sim::spec::LaserSpec>> {
     let (Some(manifest), Some(robot)) = (manifest, robot) else {
         return Ok(None);
     };
     let Some(urdf) = manifest.robots.get(robot).and_then(|r| r.urdf.as_ref()) else {
         return Ok(None);
     };
-    Ok(sim::robot::load_robot(urdf)?.laser.map(|l| l.mount))
+    Ok(sim::robot::load_robot(urdf)?.laser)
+}
+
+/// The laser's mount on `robot`, from its URDF.
+pub fn laser_mount(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<Option<Pose2>> {
+    Ok(laser(manifest, robot)?.map(|l| l.mount))
+}
+
+/// The first and last beam angle of the laser on `robot` (laser frame, rad),
+/// from its URDF: the window the hokuyo driver requests.
+pub fn laser_limits(
+    manifest: Option<&Manifest>,
+    robot: Option<&str>,
+) -> Result<Option<(f64, f64)>> {
+    Ok(laser(manifest, robot)?.map(|l| (l.angle_min_rad, l.angle_max_rad)))
 }
 
 /// What the recorder stores besides messages: the resolved manifest, the
