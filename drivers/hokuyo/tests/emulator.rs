@@ -10,6 +10,7 @@
 //! - a scan's stamp is the emulator's true step-0 time within one scan period,
 //!   and no scan is older than the stale bound when it is handed out;
 //! - II was never sent while a stream ran;
+//!
 //! and then the fault-specific property (recovered, counted).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]

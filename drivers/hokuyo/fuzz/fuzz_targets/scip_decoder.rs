@@ -26,6 +26,15 @@ fuzz_target!(|data: &[u8]| {
             let Ok(frame) = codec::parse_frame(message) else {
                 continue;
             };
+            // The count the driver expects: from the echo of an MD/GD request
+            // (as the device does), else from the first byte.
+            let (bare, _) = codec::split_tag(frame.echo);
+            let expected = match Command::parse(bare.get(..13.min(bare.len())).unwrap_or_default())
+                .or_else(|_| Command::parse(bare))
+            {
+                Ok(Command::StreamDistances(r) | Command::GetDistances(r)) => r.values(),
+                _ => expected,
+            };
             for width in [2, 3, 4] {
                 if let Ok(stamp) = codec::decode_scan(&frame, width, expected, &mut values) {
                     assert!(stamp < 1 << 24);
