@@ -144,6 +144,12 @@ impl Packet {
         &self.bytes[..self.len]
     }
 
+    /// The same packet with its checksum broken (fault injection, tests).
+    pub fn corrupted(mut self) -> Packet {
+        self.bytes[self.len - 1] ^= 0xFF;
+        self
+    }
+
     /// The payload: command number or packet type, then its data.
     pub fn payload(&self) -> &[u8] {
         &self.bytes[3..self.len - 2]
@@ -922,12 +928,12 @@ impl RobotConfig {
             self.sonar_cycle.unwrap_or(40),
             if self.reset_baud { 2 } else { 0 },
         ]);
-        let mut packet = Packet::from_payload(&p[..at]).unwrap_or(Packet::EMPTY_PULSE);
+        let packet = Packet::from_payload(&p[..at]).unwrap_or(Packet::EMPTY_PULSE);
         if corrupt_checksum {
-            let n = packet.len;
-            packet.bytes[n - 1] ^= 0x5A;
+            packet.corrupted()
+        } else {
+            packet
         }
-        packet
     }
 }
 
