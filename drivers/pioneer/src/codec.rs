@@ -682,11 +682,17 @@ impl Sip {
             put(&ff.to_le_bytes());
             let Some(lv) = t.lat_vel else { break 'tail };
             put(&lv.to_le_bytes());
-            let Some(temp) = t.temperature_c else { break 'tail };
+            let Some(temp) = t.temperature_c else {
+                break 'tail;
+            };
             put(&[temp as u8]);
-            let Some(soc) = t.state_of_charge_pct else { break 'tail };
+            let Some(soc) = t.state_of_charge_pct else {
+                break 'tail;
+            };
             put(&[soc as u8]);
-            let Some(us) = t.micro_time_us else { break 'tail };
+            let Some(us) = t.micro_time_us else {
+                break 'tail;
+            };
             put(&us.to_le_bytes());
             let Some(f3) = t.flags3 else { break 'tail };
             put(&f3.to_le_bytes());
@@ -980,21 +986,60 @@ mod tests {
             (Packet::command(cmd::SYNC0, Arg::None), "FA FB 03 00 00 00"),
             (Packet::command(cmd::SYNC1, Arg::None), "FA FB 03 01 00 01"),
             (Packet::command(cmd::SYNC2, Arg::None), "FA FB 03 02 00 02"),
-            (Packet::command_int(cmd::OPEN, 1), "FA FB 06 01 3B 01 00 02 3B"),
-            (Packet::command_int(cmd::CLOSE, 1), "FA FB 06 02 3B 01 00 03 3B"),
-            (Packet::command_int(cmd::CONFIG, 1), "FA FB 06 12 3B 01 00 13 3B"),
-            (Packet::command_int(cmd::ENABLE, 1), "FA FB 06 04 3B 01 00 05 3B"),
-            (Packet::command_int(cmd::ENABLE, 0), "FA FB 06 04 3B 00 00 04 3B"),
-            (Packet::command_int(cmd::SONAR, 0), "FA FB 06 1C 3B 00 00 1C 3B"),
-            (Packet::command_int(cmd::VEL, 200), "FA FB 06 0B 3B C8 00 D3 3B"),
-            (Packet::command_int(cmd::VEL, -200), "FA FB 06 0B 1B C8 00 D3 1B"),
-            (Packet::command_int(cmd::RVEL, 10), "FA FB 06 15 3B 0A 00 1F 3B"),
-            (Packet::command_int(cmd::RVEL, -10), "FA FB 06 15 1B 0A 00 1F 1B"),
-            (Packet::command_int(cmd::SETA, 300), "FA FB 06 05 3B 2C 01 31 3C"),
-            (Packet::command_int(cmd::SETA, -300), "FA FB 06 05 1B 2C 01 31 1C"),
+            (
+                Packet::command_int(cmd::OPEN, 1),
+                "FA FB 06 01 3B 01 00 02 3B",
+            ),
+            (
+                Packet::command_int(cmd::CLOSE, 1),
+                "FA FB 06 02 3B 01 00 03 3B",
+            ),
+            (
+                Packet::command_int(cmd::CONFIG, 1),
+                "FA FB 06 12 3B 01 00 13 3B",
+            ),
+            (
+                Packet::command_int(cmd::ENABLE, 1),
+                "FA FB 06 04 3B 01 00 05 3B",
+            ),
+            (
+                Packet::command_int(cmd::ENABLE, 0),
+                "FA FB 06 04 3B 00 00 04 3B",
+            ),
+            (
+                Packet::command_int(cmd::SONAR, 0),
+                "FA FB 06 1C 3B 00 00 1C 3B",
+            ),
+            (
+                Packet::command_int(cmd::VEL, 200),
+                "FA FB 06 0B 3B C8 00 D3 3B",
+            ),
+            (
+                Packet::command_int(cmd::VEL, -200),
+                "FA FB 06 0B 1B C8 00 D3 1B",
+            ),
+            (
+                Packet::command_int(cmd::RVEL, 10),
+                "FA FB 06 15 3B 0A 00 1F 3B",
+            ),
+            (
+                Packet::command_int(cmd::RVEL, -10),
+                "FA FB 06 15 1B 0A 00 1F 1B",
+            ),
+            (
+                Packet::command_int(cmd::SETA, 300),
+                "FA FB 06 05 3B 2C 01 31 3C",
+            ),
+            (
+                Packet::command_int(cmd::SETA, -300),
+                "FA FB 06 05 1B 2C 01 31 1C",
+            ),
             (Packet::command(cmd::STOP, Arg::None), "FA FB 03 1D 00 1D"),
             (Packet::command(cmd::E_STOP, Arg::None), "FA FB 03 37 00 37"),
-            (Packet::command_int(cmd::ENCODER, 2), "FA FB 06 13 3B 02 00 15 3B"),
+            (
+                Packet::command_int(cmd::ENCODER, 2),
+                "FA FB 06 13 3B 02 00 15 3B",
+            ),
         ];
         for (packet, expected) in cases {
             assert_eq!(packet.as_bytes(), hex(expected), "{expected}");
@@ -1022,7 +1067,10 @@ mod tests {
         );
         let say = Packet::command(15, Arg::Str(b"abc"));
         assert_eq!(say.payload(), &[15, ARG_STR, 3, b'a', b'b', b'c']);
-        assert_eq!(Arg::decode(&say.payload()[1..]), Some((Arg::Str(b"abc"), 5)));
+        assert_eq!(
+            Arg::decode(&say.payload()[1..]),
+            Some((Arg::Str(b"abc"), 5))
+        );
         assert_eq!(
             Arg::decode(&[ARG_NEG_INT, 0xC8, 0x00]),
             Some((Arg::Int(-200), 3))
@@ -1059,7 +1107,10 @@ mod tests {
                 range: 1234
             }
         );
-        assert_eq!((sip.grip_state, sip.analog, sip.digin, sip.digout), (0, 0, 0xFF, 0));
+        assert_eq!(
+            (sip.grip_state, sip.analog, sip.digin, sip.digout),
+            (0, 0, 0xFF, 0)
+        );
         assert_eq!(sip.tail, SipTail::default());
         // th = 1024 × 0.001534 rad ≈ 90°.
         assert!((f64::from(sip.th) * 0.001534 - core::f64::consts::FRAC_PI_2).abs() < 1e-3);
@@ -1214,7 +1265,10 @@ mod tests {
     fn config_round_trips_and_is_accepted_on_its_fields() {
         let c = config();
         let packet = c.encode(true);
-        assert_eq!(&packet.as_bytes()[..4], &[0xFA, 0xFB, packet.as_bytes()[2], 0x20]);
+        assert_eq!(
+            &packet.as_bytes()[..4],
+            &[0xFA, 0xFB, packet.as_bytes()[2], 0x20]
+        );
         assert_eq!(&packet.as_bytes()[4..12], b"Pioneer\0");
         let mut framer = Framer::new();
         framer.push(packet.as_bytes());

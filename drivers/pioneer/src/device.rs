@@ -24,8 +24,8 @@ use interfaces::geometry::{Pose2, wrap_angle};
 use interfaces::robot_model::{BodyVelocity, WheelSpeeds};
 
 use crate::codec::{
-    Arg, Frame, Framer, Packet, RobotConfig, RobotIdentity, Sip, cmd, host_baud_index,
-    packet_type, wrap15_delta,
+    Arg, Frame, Framer, Packet, RobotConfig, RobotIdentity, Sip, cmd, host_baud_index, packet_type,
+    wrap15_delta,
 };
 use crate::transport::{self, Endpoint, Link, LinkError};
 
@@ -481,7 +481,12 @@ impl Device {
         self.schedule_reconnect(now);
     }
 
-    fn on_frame(&mut self, frame: Frame, now: Instant, on_measurement: &mut impl FnMut(&Measurement)) {
+    fn on_frame(
+        &mut self,
+        frame: Frame,
+        now: Instant,
+        on_measurement: &mut impl FnMut(&Measurement),
+    ) {
         let packet = match frame {
             Frame::Valid(p) => p,
             Frame::BadChecksum(p) => {
@@ -490,7 +495,9 @@ impl Device {
                 // its fields (research/drivers.md §2.11 item 4).
                 if p.kind() == packet_type::CONFIG && matches!(self.state, State::Config { .. }) {
                     if let Ok(c) = RobotConfig::parse(p.payload()) {
-                        tracing::info!("CONFIG accepted on its field ranges (its checksum is wrong, as on some real robots)");
+                        tracing::info!(
+                            "CONFIG accepted on its field ranges (its checksum is wrong, as on some real robots)"
+                        );
                         self.on_config(Some(c), now);
                     }
                     return;
@@ -527,13 +534,17 @@ impl Device {
                     // A SIP while syncing: a previous client left the session
                     // open. Close it, drain, sync again (research/drivers.md §2.5).
                     self.stats.stale_sessions_closed += 1;
-                    tracing::warn!("the robot is still open from a previous client: closing that session");
+                    tracing::warn!(
+                        "the robot is still open from a previous client: closing that session"
+                    );
                     send_stop_quietly(self.link.as_deref_mut());
                     self.write(&Packet::command_int(cmd::CLOSE, 1), now);
                     self.start_sync(now, misses, now + CLOSE_DRAIN);
                 } else {
-                    tracing::debug!("reply {kind:#04x} to SYNC{step}: restarting the handshake");
-                    self.start_sync(now, misses, now);
+                    // An echo of an earlier attempt (queued in a socket or a
+                    // USB adapter) or noise: ignored, or the two ends chase each
+                    // other's stale echoes forever. The reply timeout restarts.
+                    tracing::debug!("reply {kind:#04x} while waiting for SYNC{step}: ignored");
                 }
             }
             State::Config { .. } => {
@@ -559,7 +570,9 @@ impl Device {
     fn count_bad_checksum(&mut self, now: Instant) {
         self.bad_checksum_times.push_back(now);
         while let Some(&t) = self.bad_checksum_times.front() {
-            if now.duration_since(t) > self.config.checksum_window || self.bad_checksum_times.len() > 64 {
+            if now.duration_since(t) > self.config.checksum_window
+                || self.bad_checksum_times.len() > 64
+            {
                 self.bad_checksum_times.pop_front();
             } else {
                 break;
@@ -626,7 +639,9 @@ impl Device {
                     );
                 }
                 if c.watchdog_ms == 0 {
-                    tracing::warn!("the firmware watchdog is disabled: only the host-side command timeout stops the robot");
+                    tracing::warn!(
+                        "the firmware watchdog is disabled: only the host-side command timeout stops the robot"
+                    );
                 }
             }
             None => tracing::warn!(
@@ -660,7 +675,10 @@ impl Device {
             };
             return;
         }
-        if self.config.switch_baud.is_some() && switch.is_none() && self.baud() != self.config.switch_baud {
+        if self.config.switch_baud.is_some()
+            && switch.is_none()
+            && self.baud() != self.config.switch_baud
+        {
             tracing::info!("not switching baud: the robot's CONFIG does not allow it (ResetBaud)");
         }
         self.start_running(now);
@@ -734,9 +752,14 @@ impl Device {
         let left = f64::from(sip.left_vel) * p.vel_conv;
         let right = f64::from(sip.right_vel) * p.vel_conv;
         let wheel_limit = 2.0 * p.max_vel_mmps;
-        if left.abs() > wheel_limit || right.abs() > wheel_limit || !self.odometry.update(&sip, &p, now) {
+        if left.abs() > wheel_limit
+            || right.abs() > wheel_limit
+            || !self.odometry.update(&sip, &p, now)
+        {
             self.stats.implausible_sips += 1;
-            tracing::warn!("implausible SIP (wheels {left} / {right} mm/s or an odometry jump): ignored");
+            tracing::warn!(
+                "implausible SIP (wheels {left} / {right} mm/s or an odometry jump): ignored"
+            );
             return;
         }
         self.stats.sips += 1;
@@ -887,10 +910,7 @@ impl Device {
         {
             self.fault(
                 now,
-                &format!(
-                    "no SIP for {:.2} s",
-                    now.duration_since(t).as_secs_f64()
-                ),
+                &format!("no SIP for {:.2} s", now.duration_since(t).as_secs_f64()),
             );
             return;
         }
@@ -902,7 +922,11 @@ impl Device {
                 let (v_max, w_max) = self.limits_mm_deg;
                 (
                     (velocity.v_mps * 1000.0).clamp(-v_max, v_max).round() as i32,
-                    velocity.omega_radps.to_degrees().clamp(-w_max, w_max).round() as i32,
+                    velocity
+                        .omega_radps
+                        .to_degrees()
+                        .clamp(-w_max, w_max)
+                        .round() as i32,
                 )
             }
             None => (0, 0),
@@ -923,7 +947,10 @@ impl Device {
             // Fresh velocities are re-sent (as ARIA's state reflection does);
             // a stale one never is: it became a stop above.
             self.send_motion(target, now);
-        } else if self.last_tx_at.is_none_or(|t| now.duration_since(t) >= KEEP_ALIVE) {
+        } else if self
+            .last_tx_at
+            .is_none_or(|t| now.duration_since(t) >= KEEP_ALIVE)
+        {
             self.write(&Packet::command(cmd::PULSE, Arg::None), now);
         }
     }

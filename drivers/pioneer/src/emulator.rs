@@ -22,7 +22,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::codec::{Arg, Frame, Framer, Name, Packet, RobotConfig, RobotIdentity, Sip, SipTail, cmd};
+use crate::codec::{
+    Arg, Frame, Framer, Name, Packet, RobotConfig, RobotIdentity, Sip, SipTail, cmd,
+};
 
 /// The firmware's settings.
 #[derive(Debug, Clone)]
@@ -37,6 +39,9 @@ pub struct EmulatorConfig {
     pub sip_tail: bool,
     /// CONFIG allows HOSTBAUD.
     pub reset_baud: bool,
+    /// After HOSTBAUD the robot is not heard for 1.2 s, as when the new rate
+    /// does not work over the cable (the driver must fall back).
+    pub hostbaud_unanswered: bool,
 }
 
 impl Default for EmulatorConfig {
@@ -48,6 +53,7 @@ impl Default for EmulatorConfig {
             config_checksum_wrong: true,
             sip_tail: false,
             reset_baud: true,
+            hostbaud_unanswered: false,
         }
     }
 }
@@ -291,10 +297,17 @@ impl Firmware {
                 }
             }
             (cmd::CONFIG, _) => {
-                let packet = self.robot_config().encode(self.config.config_checksum_wrong);
+                let packet = self
+                    .robot_config()
+                    .encode(self.config.config_checksum_wrong);
                 self.send(&packet);
             }
-            (cmd::HOSTBAUD, Some(v)) => self.host_baud = Some(v),
+            (cmd::HOSTBAUD, Some(v)) => {
+                self.host_baud = Some(v);
+                if self.config.hostbaud_unanswered {
+                    self.silent_until = Some(now + Duration::from_millis(1200));
+                }
+            }
             _ => {} // PULSE, SONAR, OPEN again, …: accepted, no effect
         }
     }
@@ -335,8 +348,8 @@ impl Firmware {
             self.w = 0.0;
         }
         let approach = |cur: f64, target: f64, acc: f64, dec: f64| {
-            let speeding_up = target.abs() > cur.abs() && target.signum() == cur.signum()
-                || cur == 0.0;
+            let speeding_up =
+                target.abs() > cur.abs() && target.signum() == cur.signum() || cur == 0.0;
             let rate = if speeding_up { acc } else { dec } * dt;
             if (target - cur).abs() <= rate {
                 target
@@ -422,7 +435,8 @@ impl Port {
         match self {
             Port::Pty { master, .. } => {
                 // SAFETY: a valid, open descriptor and a buffer of buf.len() bytes.
-                let n = unsafe { libc::read(master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
+                let n =
+                    unsafe { libc::read(master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
                 n.max(0) as usize
             }
             Port::PtyAbsent { .. } => 0,
@@ -702,9 +716,23 @@ fn run(mut port: Port, shared: &Mutex<Firmware>, stop: &AtomicBool) {
         }
         let silent = fw.silent_until.is_some_and(|t| now < t);
         if present {
-            let had_client = matches!(&port, Port::Tcp { client: Some(_), .. });
+            let had_client = matches!(
+                &port,
+                Port::Tcp {
+                    client: Some(_),
+                    ..
+                }
+            );
             let n = port.read(&mut buf);
-            if !had_client && matches!(&port, Port::Tcp { client: Some(_), .. }) {
+            if !had_client
+                && matches!(
+                    &port,
+                    Port::Tcp {
+                        client: Some(_),
+                        ..
+                    }
+                )
+            {
                 fw.connections += 1;
             }
             if !silent {

@@ -91,4 +91,3 @@ pub fn base_state(m: &Measurement, stamp_ns: u64) -> BaseState {
     state.set_battery_v(Some(m.battery_v));
     state
 }
-

@@ -136,7 +136,9 @@ impl Default for PioneerParams {
 pub enum ParamsError {
     #[error("give exactly one of `device` (serial) and `tcp`")]
     Endpoint,
-    #[error("{what} = {value} is not a baud rate ARCOS supports (9600, 19200, 38400, 57600, 115200)")]
+    #[error(
+        "{what} = {value} is not a baud rate ARCOS supports (9600, 19200, 38400, 57600, 115200)"
+    )]
     Baud { what: &'static str, value: u32 },
     #[error("{what} = {value} must be finite and > 0")]
     NotPositive { what: &'static str, value: f64 },
@@ -193,7 +195,12 @@ impl PioneerParams {
         }
         // A P3-AT tops out at 1.2 m/s and 300 °/s (research/drivers.md §2.7).
         let bounded = [
-            ("v_max_mps", self.v_max_mps, 1.2, "<= 1.2 (the P3-AT's MaxVelocity)"),
+            (
+                "v_max_mps",
+                self.v_max_mps,
+                1.2,
+                "<= 1.2 (the P3-AT's MaxVelocity)",
+            ),
             (
                 "omega_max_radps",
                 self.omega_max_radps,
@@ -251,7 +258,10 @@ impl PioneerParams {
 
     /// The device configuration, with the command limits capped by `urdf`
     /// (the manifest robot's limits, if the driver runs in a stack).
-    pub fn device_config(&self, urdf: Option<interfaces::robot_model::VelocityLimits>) -> DeviceConfig {
+    pub fn device_config(
+        &self,
+        urdf: Option<interfaces::robot_model::VelocityLimits>,
+    ) -> DeviceConfig {
         let secs = Duration::from_secs_f64;
         let (mut v_max, mut omega_max) = (self.v_max_mps, self.omega_max_radps);
         if let Some(l) = urdf {
@@ -316,7 +326,10 @@ mod tests {
     #[test]
     fn bad_parameters_are_refused() {
         assert!(parse("").is_err(), "no endpoint");
-        assert!(parse("device = \"a\"\ntcp = \"b\"").is_err(), "two endpoints");
+        assert!(
+            parse("device = \"a\"\ntcp = \"b\"").is_err(),
+            "two endpoints"
+        );
         assert!(parse("device = \"a\"\nbaud = 1234").is_err());
         assert!(parse("tcp = \"b\"\nswitch_baud = 38400").is_err());
         assert!(parse("device = \"a\"\ncmd_timeout_s = 0.0").is_err());
