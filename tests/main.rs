@@ -9,6 +9,7 @@
 
 mod support;
 
+mod pioneer;
 mod record;
 mod scenario;
 mod sim;

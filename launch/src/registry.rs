@@ -57,6 +57,12 @@ impl NodeParams for estimator::Params {
     }
 }
 
+impl NodeParams for pioneer::params::PioneerParams {
+    fn validate(&self) -> Result<(), String> {
+        pioneer::params::PioneerParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -210,6 +216,24 @@ pub const KINDS: &[NodeKind] = &[
             Ok(recorder::node::run(rt, &params, setup, &topics)?)
         },
         check_stack: None,
+    },
+    NodeKind {
+        name: "pioneer",
+        summary: "Pioneer 3-AT base driver (ARCOS, serial or TCP): {robot}/cmd in, {robot}/base out, stops on stale commands",
+        check_params: check::<pioneer::params::PioneerParams>,
+        run: |rt, cx| {
+            let params: pioneer::params::PioneerParams = parse(&cx.params)?;
+            let robot = cx.robot.as_deref().context(
+                "the pioneer driver runs for a robot: give it `robot = \"…\"` (or --robot)",
+            )?;
+            // In a stack, the robot's URDF limits cap the commands too.
+            let limits = match &cx.manifest {
+                Some(_) => Some(cx.placement()?.robot.limits),
+                None => None,
+            };
+            Ok(pioneer::node::run(rt, &params, robot, limits)?)
+        },
+        check_stack: Some(needs_robot),
     },
 ];
 

@@ -95,6 +95,23 @@ pub fn open(endpoint: &Endpoint, timeout: Duration) -> Result<Box<dyn Link>, Lin
     }
 }
 
+/// A timed-out read is "nothing yet"; end of file is a vanished device.
+fn read_outcome(result: std::io::Result<usize>) -> Result<usize, LinkError> {
+    match result {
+        Ok(0) => Err(LinkError::Closed),
+        Ok(n) => Ok(n),
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::TimedOut | ErrorKind::WouldBlock | ErrorKind::Interrupted
+            ) =>
+        {
+            Ok(0)
+        }
+        Err(e) => Err(LinkError::Io(e)),
+    }
+}
+
 struct SerialLink {
     port: serialport::TTYPort,
     baud: u32,
@@ -106,13 +123,7 @@ impl Link for SerialLink {
         self.port
             .set_timeout(timeout.max(Duration::from_millis(1)))
             .map_err(|e| LinkError::Io(e.into()))?;
-        match self.port.read(buf) {
-            Ok(0) => Err(LinkError::Closed),
-            Ok(n) => Ok(n),
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => Ok(0),
-            Err(e) if e.kind() == ErrorKind::Interrupted => Ok(0),
-            Err(e) => Err(LinkError::Io(e)),
-        }
+        read_outcome(self.port.read(buf))
     }
 
     fn write_all(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
@@ -142,13 +153,7 @@ impl Link for TcpLink {
     fn read(&mut self, buf: &mut [u8], timeout: Duration) -> Result<usize, LinkError> {
         self.stream
             .set_read_timeout(Some(timeout.max(Duration::from_millis(1))))?;
-        match self.stream.read(buf) {
-            Ok(0) => Err(LinkError::Closed),
-            Ok(n) => Ok(n),
-            Err(e) if matches!(e.kind(), ErrorKind::TimedOut | ErrorKind::WouldBlock) => Ok(0),
-            Err(e) if e.kind() == ErrorKind::Interrupted => Ok(0),
-            Err(e) => Err(LinkError::Io(e)),
-        }
+        read_outcome(self.stream.read(buf))
     }
 
     fn write_all(&mut self, bytes: &[u8]) -> Result<(), LinkError> {
