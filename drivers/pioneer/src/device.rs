@@ -976,3 +976,82 @@ fn send_stop_quietly(link: Option<&mut (dyn Link + '_)>) {
         let _ = send_stop(link);
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn sip(x: u16, y: u16, th: i16) -> Sip {
+        Sip {
+            x,
+            y,
+            th,
+            ..Sip::default()
+        }
+    }
+
+    /// research/drivers.md §2.6: y from 0x7FF0 to 0x0010 is +32 mm.
+    #[test]
+    fn odometry_unwraps_the_15_bit_counters() {
+        let t0 = Instant::now();
+        let mut odo = Odometry::new();
+        let p = RobotParams::P3AT_SH;
+        assert!(odo.update(&sip(1000, 0x7FF0, 0), &p, t0));
+        assert!(odo.update(&sip(1000, 0x0010, 0), &p, t0 + Duration::from_millis(100)));
+        assert!((odo.current.y - 0.032).abs() < 1e-12, "{:?}", odo.current);
+        assert!(odo.current.x.abs() < 1e-12);
+    }
+
+    #[test]
+    fn odometry_steps_are_taken_in_the_robot_frame_of_the_first_sip() {
+        let t0 = Instant::now();
+        let mut odo = Odometry::new();
+        let p = RobotParams::P3AT_SH;
+        // The firmware heading is 90° at the start: +y in its frame is ahead.
+        let quarter = (core::f64::consts::FRAC_PI_2 / p.angle_conv).round() as i16;
+        assert!(odo.update(&sip(0, 0, quarter), &p, t0));
+        assert!(odo.update(&sip(0, 100, quarter), &p, t0 + Duration::from_millis(100)));
+        assert!((odo.current.x - 0.1).abs() < 1e-3, "{:?}", odo.current);
+        assert!(odo.current.y.abs() < 1e-3);
+    }
+
+    #[test]
+    fn implausible_jumps_are_rejected_and_the_counters_re_anchored() {
+        let t0 = Instant::now();
+        let mut odo = Odometry::new();
+        let p = RobotParams::P3AT_SH;
+        let dt = Duration::from_millis(100);
+        assert!(odo.update(&sip(100, 100, 0), &p, t0));
+        // 3000 mm in 100 ms: beyond 2 × 1.2 m/s.
+        assert!(!odo.update(&sip(3100, 100, 0), &p, t0 + dt));
+        assert_eq!(odo.current, Pose2::IDENTITY);
+        // The next step is measured from the re-anchored counters.
+        assert!(odo.update(&sip(3150, 100, 0), &p, t0 + 2 * dt));
+        assert!((odo.current.x - 0.05).abs() < 1e-12);
+        // A heading jump beyond twice 300 °/s is rejected too.
+        assert!(!odo.update(&sip(3150, 100, 1500), &p, t0 + 3 * dt));
+    }
+
+    #[test]
+    fn a_reconnect_continues_the_odometry() {
+        let t0 = Instant::now();
+        let mut odo = Odometry::new();
+        let p = RobotParams::P3AT_SH;
+        let dt = Duration::from_millis(100);
+        assert!(odo.update(&sip(0, 0, 0), &p, t0));
+        assert!(odo.update(&sip(100, 0, 0), &p, t0 + dt));
+        odo.new_session();
+        // The firmware restarted its counters somewhere else.
+        assert!(odo.update(&sip(5000, 7000, 0), &p, t0 + 2 * dt));
+        assert!(odo.update(&sip(5050, 7000, 0), &p, t0 + 3 * dt));
+        assert!((odo.current.x - 0.15).abs() < 1e-12, "{:?}", odo.current);
+    }
+
+    #[test]
+    fn subtypes_choose_their_conversion_factors() {
+        assert_eq!(RobotParams::for_subtype("p3at").0.dist_conv, 0.465);
+        assert_eq!(RobotParams::for_subtype("p3at-sh"), (RobotParams::P3AT_SH, true));
+        assert!(!RobotParams::for_subtype("p3dx-sh").1);
+    }
+}
