@@ -381,23 +381,23 @@ impl Device {
             self.state,
             State::Config { .. } | State::SwitchingBaud { .. } | State::Running
         );
-        if let Some(mut link) = self.link.take() {
-            if opened {
-                let mut ok = send_stop(link.as_mut()).is_ok();
-                ok &= link
-                    .write_all(Packet::command_int(cmd::ENABLE, 0).as_bytes())
-                    .is_ok();
-                std::thread::sleep(DISABLE_TO_CLOSE);
-                ok &= link
-                    .write_all(Packet::command_int(cmd::CLOSE, 1).as_bytes())
-                    .is_ok();
-                if ok {
-                    tracing::info!("robot stopped, motors disabled, connection closed");
-                } else {
-                    tracing::error!(
-                        "could not send the shutdown sequence: the robot relies on its firmware watchdog"
-                    );
-                }
+        if let Some(mut link) = self.link.take()
+            && opened
+        {
+            let mut ok = send_stop(link.as_mut()).is_ok();
+            ok &= link
+                .write_all(Packet::command_int(cmd::ENABLE, 0).as_bytes())
+                .is_ok();
+            std::thread::sleep(DISABLE_TO_CLOSE);
+            ok &= link
+                .write_all(Packet::command_int(cmd::CLOSE, 1).as_bytes())
+                .is_ok();
+            if ok {
+                tracing::info!("robot stopped, motors disabled, connection closed");
+            } else {
+                tracing::error!(
+                    "could not send the shutdown sequence: the robot relies on its firmware watchdog"
+                );
             }
         }
         self.state = State::Disconnected {
@@ -1051,7 +1051,10 @@ mod tests {
     #[test]
     fn subtypes_choose_their_conversion_factors() {
         assert_eq!(RobotParams::for_subtype("p3at").0.dist_conv, 0.465);
-        assert_eq!(RobotParams::for_subtype("p3at-sh"), (RobotParams::P3AT_SH, true));
+        assert_eq!(
+            RobotParams::for_subtype("p3at-sh"),
+            (RobotParams::P3AT_SH, true)
+        );
         assert!(!RobotParams::for_subtype("p3dx-sh").1);
     }
 }
