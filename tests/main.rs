@@ -10,6 +10,7 @@
 mod support;
 
 mod hokuyo;
+mod pioneer;
 mod record;
 mod scenario;
 mod sim;
