@@ -351,7 +351,10 @@ fn a_recorded_run_holds_every_topic_with_its_schema_once_per_step() {
         .map(|m| m.publish_time);
     let mut shown = Vec::new();
     for t in scan_stamps {
-        if shown.last().is_none_or(|&last: &u64| t >= last + 100_000_000) {
+        if shown
+            .last()
+            .is_none_or(|&last: &u64| t >= last + 100_000_000)
+        {
             shown.push(t);
         }
     }

@@ -69,6 +69,12 @@ impl NodeParams for pioneer::params::PioneerParams {
     }
 }
 
+impl NodeParams for clock::ClockParams {
+    fn validate(&self) -> Result<(), String> {
+        clock::ClockParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -265,7 +271,42 @@ pub const KINDS: &[NodeKind] = &[
         },
         check_stack: Some(needs_robot),
     },
+    NodeKind {
+        name: "clock",
+        summary: "the control tick on a robot: sim/clock every Ts of the monotonic clock",
+        check_params: check::<clock::ClockParams>,
+        run: |rt, cx| {
+            let params: clock::ClockParams = parse(&cx.params)?;
+            Ok(clock::node::run(rt, &params)?)
+        },
+        check_stack: None,
+    },
+    NodeKind {
+        name: "odometry",
+        summary: "{robot}/pose from the wheel odometry of {robot}/base (no localisation)",
+        check_params: check::<NoParams>,
+        run: |rt, cx| {
+            let _: NoParams = parse(&cx.params)?;
+            let robot = cx
+                .robot
+                .as_deref()
+                .context("the odometry node runs for a robot: give it `robot = \"…\"`")?;
+            Ok(odometry::node::run(rt, robot)?)
+        },
+        check_stack: Some(needs_robot),
+    },
 ];
+
+/// The parameters of a node that takes none: an empty table (any key is an error).
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct NoParams {}
+
+impl NodeParams for NoParams {
+    fn validate(&self) -> Result<(), String> {
+        Ok(())
+    }
+}
 
 /// A node that runs for one robot of the stack.
 fn needs_robot(manifest: &Manifest, process: &Process) -> anyhow::Result<()> {

@@ -165,7 +165,9 @@ fn open<T: Recordable + Debug>(
 ) -> Result<Box<dyn AnyPort>, RuntimeError> {
     let is_clock = topic.as_str() == names::CLOCK.name().as_str();
     let input = if is_clock || rt.mode() != Mode::Lockstep {
-        Input::Woken(Box::new(rt.subscribe_buffered(topic, params.subscriber_buffer)?))
+        Input::Woken(Box::new(
+            rt.subscribe_buffered(topic, params.subscriber_buffer)?,
+        ))
     } else {
         Input::Polled(rt.subscribe_polled(topic, params.subscriber_buffer)?)
     };
