@@ -13,6 +13,7 @@ mod record;
 mod scenario;
 mod sim;
 mod spine;
+mod zed;
 
 #[global_allocator]
 static ALLOCATOR: support::alloc::CountingAllocator = support::alloc::CountingAllocator;

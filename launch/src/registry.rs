@@ -63,6 +63,12 @@ impl NodeParams for demo::RelayParams {
     }
 }
 
+impl NodeParams for zed::params::ZedParams {
+    fn validate(&self) -> Result<(), String> {
+        zed::params::ZedParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 /// One kind of node: how to check its parameters and how to run it.
 pub struct NodeKind {
     pub name: &'static str,
@@ -210,6 +216,32 @@ pub const KINDS: &[NodeKind] = &[
             Ok(recorder::node::run(rt, &params, setup, &topics)?)
         },
         check_stack: None,
+    },
+    NodeKind {
+        name: "zed",
+        summary: "ZED adapter: camera-side detection datagrams (UDP) to {robot}/leader_detection (eqs. 4.2, 5.3)",
+        check_params: check::<zed::params::ZedParams>,
+        run: |rt, cx| {
+            let params: zed::params::ZedParams = parse(&cx.params)?;
+            let robot = cx
+                .robot
+                .as_deref()
+                .context("the zed adapter runs for a robot: give the process `robot = \"…\"`")?;
+            // Mount, range and field of view from the robot's URDF; the
+            // manifest's values override them.
+            let camera = crate::scenario::camera(cx.manifest.as_ref(), Some(robot))?;
+            Ok(zed::node::run(rt, &params, camera, robot)?)
+        },
+        check_stack: Some(|manifest, process| {
+            let params: zed::params::ZedParams = parse(&process.params)?;
+            let camera = crate::scenario::camera(Some(manifest), process.robot.as_deref())?;
+            process
+                .robot
+                .as_deref()
+                .context("the zed adapter runs for a robot: give the process `robot = \"…\"`")?;
+            params.config(camera)?;
+            Ok(())
+        }),
     },
 ];
 

@@ -87,6 +87,33 @@ pub fn laser_mount(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<O
     Ok(sim::robot::load_robot(urdf)?.laser.map(|l| l.mount))
 }
 
+/// The leader-detection camera on `robot`, from its URDF: its mount, range gate
+/// and field of view, for the zed adapter.
+pub fn camera(
+    manifest: Option<&Manifest>,
+    robot: Option<&str>,
+) -> Result<Option<zed::params::CameraView>> {
+    let (Some(manifest), Some(robot)) = (manifest, robot) else {
+        return Ok(None);
+    };
+    let Some(urdf) = manifest.robots.get(robot).and_then(|r| r.urdf.as_ref()) else {
+        return Ok(None);
+    };
+    Ok(sim::robot::load_robot(urdf)?
+        .camera
+        .map(|c| zed::params::CameraView {
+            mount: c.mount,
+            range_min_m: c.range_min_m,
+            range_max_m: c.range_max_m,
+            hfov_rad: c.hfov_rad,
+        }))
+}
+
+/// The camera's mount on `robot`, from its URDF.
+pub fn camera_mount(manifest: Option<&Manifest>, robot: Option<&str>) -> Result<Option<Pose2>> {
+    Ok(camera(manifest, robot)?.map(|c| c.mount))
+}
+
 /// What the recorder stores besides messages: the resolved manifest, the
 /// seed, the software version, each robot's sensor frames (from its URDF) and
 /// the world's obstacles. Robots in manifest (name) order, as in `sim/truth`.
