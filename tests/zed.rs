@@ -178,7 +178,7 @@ fn zed_adapter_process_turns_udp_datagrams_into_leader_detections_and_refuses_ba
     // frame 25 the SDK renumbers the leader (1 -> 2). After every third good
     // frame, one bad datagram of the next kind.
     let mut bad_kinds = bad.iter();
-    let mut newest = frame(0, &[]);
+    let mut newest = None;
     for k in 0..40u32 {
         let mut o = leader.object_at(f64::from(k) * 0.1);
         if k >= 25 {
@@ -189,8 +189,8 @@ fn zed_adapter_process_turns_udp_datagrams_into_leader_detections_and_refuses_ba
         } else {
             vec![o]
         };
-        newest = frame(k, &objects);
-        let good = ReplaySender::encode(&newest);
+        let f = frame(k, &objects);
+        let good = ReplaySender::encode(&f);
         sender.send_bytes(&good).unwrap();
         let d = next_with_position(&sub)
             .unwrap_or_else(|| panic!("no detection for frame {k}: {:#?}", stack.drain_log()));
@@ -202,13 +202,15 @@ fn zed_adapter_process_turns_udp_datagrams_into_leader_detections_and_refuses_ba
         if k % 3 == 1
             && let Some((_, make)) = bad_kinds.next()
         {
-            let mut decoyed = Frame::new(k, newest.frame_time_ns, newest.send_time_ns);
+            let mut decoyed = Frame::new(k, f.frame_time_ns, f.send_time_ns);
             decoyed.push(decoy).unwrap();
             sender
                 .send_bytes(&make(&good, &ReplaySender::encode(&decoyed)))
                 .unwrap();
         }
+        newest = Some(f);
     }
+    let newest = newest.unwrap();
     assert!(bad_kinds.next().is_none(), "every bad kind was sent");
     // A frame older than the newest (reordered) and one whose image is 10 s
     // old (stale), both with the decoy; then a good one.

@@ -270,7 +270,10 @@ struct Candidate {
 #[derive(Debug, Clone)]
 pub struct Adapter {
     config: AdapterConfig,
+    /// (seq, frame time) of the newest accepted frame.
     newest: Option<(u32, u64)>,
+    /// Its send time (a camera clock that steps back shows here too).
+    newest_send_ns: u64,
     clock: Option<ClockMap>,
     leader: Option<LeaderTrack>,
     counters: Counters,
@@ -281,6 +284,7 @@ impl Adapter {
         Adapter {
             config,
             newest: None,
+            newest_send_ns: 0,
             clock: None,
             leader: None,
             counters: Counters::default(),
@@ -342,6 +346,7 @@ impl Adapter {
             }
         }
         self.newest = Some((frame.seq, frame.frame_time_ns));
+        self.newest_send_ns = frame.send_time_ns;
         let header = Header::new(stamp_ns);
         if frame.grab_error {
             self.counters.grab_errors += 1;
@@ -380,6 +385,11 @@ impl Adapter {
             });
         }
         if newer_seq && frame.frame_time_ns >= newest_time {
+            return Ok(None);
+        }
+        if newer_seq && frame.send_time_ns >= self.newest_send_ns {
+            // A newer frame of an older image, sent on a clock that did not
+            // go back: just late; the age check decides.
             return Ok(None);
         }
         self.clock = None;
@@ -839,6 +849,8 @@ mod tests {
                 + 2 * u64::from(matches!(reason, Reason::Stale));
             assert_eq!(c.rejected(reason), expected, "{}", reason.name());
         }
+        // A late image is not a stepped camera clock: its send time did not go back.
+        assert_eq!(c.clock_steps, 0);
         // None of it disturbed the adapter: the next frame is a detection.
         let next = cam.frame(166, &[leader]);
         assert!(feed(&mut a, &next, 166).unwrap().detection.has_position());

@@ -747,12 +747,18 @@ mod tests {
         let [a, b] = f.objects() else {
             panic!("two objects expected")
         };
-        assert_eq!((a.id, a.label, a.state, a.confidence), (3, 2, TrackingState::Ok, 87));
+        assert_eq!(
+            (a.id, a.label, a.state, a.confidence),
+            (3, 2, TrackingState::Ok, 87)
+        );
         assert_eq!(a.position_m, [2.5, 0.25, -0.125]);
         assert_eq!(a.yaw_rad, Some(0.5));
         assert_eq!(a.age_ms, Some(0));
         assert!(a.velocity_mps[2].is_nan() && a.velocity_mps[0] == 0.5);
-        assert_eq!((b.id, b.state, b.confidence), (9, TrackingState::Searching, 40));
+        assert_eq!(
+            (b.id, b.state, b.confidence),
+            (9, TrackingState::Searching, 40)
+        );
         assert_eq!((b.yaw_rad, b.age_ms), (None, None));
     }
 
