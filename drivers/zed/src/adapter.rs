@@ -7,9 +7,9 @@
 //!    and out-of-range input is refused whole;
 //! 2. order it by its sequence number and frame time: duplicates and older frames
 //!    are refused (UDP may duplicate and reorder), a sequence that restarts with
-//!    a newer frame time is a restarted sender, a newer sequence with an older
-//!    frame time is a camera clock that was stepped back (both reset the clock
-//!    mapping, research/drivers.md §5.5);
+//!    a newer frame time is a restarted sender, a newer sequence with older frame
+//!    and send times is a camera clock that was stepped back (both reset the
+//!    clock mapping, research/drivers.md §5.5);
 //! 3. map its frame time to the stack clock and refuse it if it is older than
 //!    `max_frame_age` (research/drivers.md §3.6, 200 ms);
 //! 4. pick the leader among the frame's objects (gated by range and field of
