@@ -240,6 +240,10 @@ pub const KINDS: &[NodeKind] = &[
                 .as_deref()
                 .context("the zed adapter runs for a robot: give the process `robot = \"…\"`")?;
             params.config(camera)?;
+            anyhow::ensure!(
+                manifest.mode == crate::manifest::Mode::Realtime,
+                "the zed adapter runs in real-time stacks only (a camera cannot be lockstepped)"
+            );
             Ok(())
         }),
     },

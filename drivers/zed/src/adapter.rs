@@ -17,6 +17,11 @@
 //!    it by position when the SDK's id changes (research/drivers.md §4.3 #3);
 //! 5. transform it through the camera mount into the body frame.
 //!
+//! The leader's position is the detected centroid (the SDK's object centroid, or
+//! the marker shifted to the leader's centre by the sender), projected on the
+//! ground plane; the simulator measures to the leader's base frame, which the
+//! P3-AT's URDF puts at the centre of its body box.
+//!
 //! Every accepted datagram gives exactly one [`LeaderDetection`], empty when the
 //! leader is not in the frame; every refused one is counted by [`Reason`].
 //! [`StaleWatch`] turns a silent camera into empty detections.
