@@ -202,6 +202,39 @@ fn the_demo_manifest_runs_to_the_end_of_its_duration_and_exits_zero() {
     );
 }
 
+/// Every manifest the repository ships (the demo, the simulation scenarios, the
+/// robot manifests that include the shared algorithm blocks) passes `check`, so a
+/// renamed parameter or node kind cannot leave one of them broken.
+#[test]
+fn every_shipped_manifest_passes_check() {
+    let launch = support::repo().join("launch");
+    let mut manifests = vec![launch.join("demo.toml")];
+    for dir in ["sim", "robot"] {
+        let mut found: Vec<_> = std::fs::read_dir(launch.join(dir))
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
+        assert!(!found.is_empty(), "no manifest in launch/{dir}");
+        found.sort();
+        manifests.extend(found);
+    }
+    for manifest in &manifests {
+        let out = std::process::Command::new(support::echelon())
+            .arg("check")
+            .arg(manifest)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            manifest.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
 /// Every `invalid-*.toml` fixture starts with `# expect: FILE:LINE KEY KIND`; both `check`
 /// and `launch` must name the file, that line and that key, exit 2, and start
 /// nothing (the stack's domain stays empty).

@@ -44,6 +44,9 @@ pub struct SimParams {
     pub slips: Vec<Slip>,
     /// Lockstep: how many steps the recorder (if one runs) may lag behind
     /// before the simulator waits for it, so that it never loses a message.
+    /// 1..=56: the recorder's queues hold 64 messages a topic, one a step, plus
+    /// its commit lag. A wide window lets a recorder at idle priority catch up
+    /// in the gaps instead of holding the step.
     #[serde(default = "default_recorder_window")]
     pub recorder_window_steps: u64,
     /// Replaces the URDF's camera detection values for every robot, e.g. to
@@ -156,7 +159,7 @@ fn default_start_timeout_s() -> f64 {
     10.0
 }
 fn default_recorder_window() -> u64 {
-    8
+    32
 }
 
 impl Default for SimParams {
@@ -248,6 +251,8 @@ fn one() -> f64 {
 pub enum ParamsError {
     #[error("step_s must be in (0, 1] s, got {0}")]
     Step(f64),
+    #[error("recorder_window_steps must be in 1..=56, got {0}")]
+    RecorderWindow(u64),
     #[error("{what} must be finite and >= 0, got {value}")]
     Negative { what: &'static str, value: f64 },
     #[error("{what} for robot {robot:?}: from_s {from} must be < to_s {to}, both >= 0")]
@@ -273,6 +278,9 @@ impl SimParams {
         }
         if !(self.step_s > 0.0 && self.step_s <= 1.0) {
             return Err(ParamsError::Step(self.step_s));
+        }
+        if !(1..=56).contains(&self.recorder_window_steps) {
+            return Err(ParamsError::RecorderWindow(self.recorder_window_steps));
         }
         for (what, value) in [
             ("wheel_noise_stddev_mps", self.wheel_noise_stddev_mps),

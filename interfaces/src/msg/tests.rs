@@ -44,7 +44,11 @@ fn type_names_match_the_derive_and_the_convention() {
             type_name, derived,
             "TYPE_NAME and #[type_name] differ for {rust}"
         );
-        assert_eq!(*type_name, format!("echelon/{rust}/v1"));
+        // echelon/<Rust name>/v<N>, N ≥ 1 (bumped when the layout changes).
+        let version = type_name
+            .strip_prefix(&format!("echelon/{rust}/v"))
+            .unwrap_or_else(|| panic!("{type_name} is not echelon/{rust}/vN"));
+        assert!(version.parse::<u32>().is_ok_and(|v| v >= 1), "{type_name}");
     }
     let mut unique: Vec<_> = descs.iter().map(|d| d.0).collect();
     unique.sort_unstable();

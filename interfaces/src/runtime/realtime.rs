@@ -101,6 +101,23 @@ fn set_affinity(cpus: &[usize]) -> Result<(), std::io::Error> {
     }
 }
 
+/// Moves the calling process to `SCHED_IDLE`: the lowest CPU weight the
+/// scheduler has, for consumers that must not delay the control path (the
+/// recorder: on 2 cores a lockstep stack keeps about one and a half busy, and a
+/// recorder at normal priority takes its share from the critical path, where
+/// at idle priority it mostly fills the gaps and catches up through its
+/// queues). It still runs when the machine is busy, slowly (CFS gives it a
+/// small weight, not none). Lowering one's own priority needs no privilege.
+pub fn run_at_idle_priority() -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler on this process (pid 0) with a valid param.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    if rc != 0 {
+        return Err(format!("SCHED_IDLE: {}", std::io::Error::last_os_error()));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -215,6 +215,11 @@ pub fn run(
     topics: &TopicList,
 ) -> Result<LoopExit, RecorderError> {
     params.validate()?;
+    if params.idle_priority
+        && let Err(e) = interfaces::runtime::realtime::run_at_idle_priority()
+    {
+        tracing::warn!("recording at normal priority: {e}");
+    }
     let named = topics.by_name();
     if named.is_empty() {
         return Err(RecorderError::NoTopics);
@@ -230,6 +235,7 @@ pub fn run(
     };
     let mut rec =
         Recording::create_with(&params.path, &setup, &params.recording_options(tf_source))?;
+    let mut writeback = Writeback::open(&params.path);
     let mut ports: Vec<Box<dyn AnyPort>> = Vec::with_capacity(named.len());
     for (_, topic) in &named {
         ports.push(open_topic(rt, topic, params)?);
@@ -287,10 +293,14 @@ pub fn run(
                 if let Some(tick) = written {
                     rt.clock().observe(tick.header.stamp_ns);
                     publish_progress(&mut progress, &tick)?;
+                    if lockstep {
+                        writeback.start_if_due(tick.header.stamp_ns);
+                    }
                 }
             }
             Wake::Interval => {
                 rec.flush_if_due(rt.now_ns())?;
+                writeback.start_if_due(rt.now_ns());
             }
             Wake::DeadlineMissed(_) => {}
         }
@@ -324,6 +334,46 @@ pub fn run(
     };
     finished?;
     Ok(exit)
+}
+
+/// Starts the kernel's writeback of what has been written so far, about once a
+/// second of stack time, without waiting for it: the data reaches the disk as
+/// the run goes (a power cut loses little more than a crash), and the final
+/// sync has little left to do (a 160 s scenario writes ~170 MB; syncing that in
+/// one go at the end took 0.2 s here).
+struct Writeback {
+    file: Option<File>,
+    next_ns: u64,
+}
+
+impl Writeback {
+    const INTERVAL_NS: u64 = 1_000_000_000;
+
+    fn open(path: &std::path::Path) -> Self {
+        Writeback {
+            file: File::open(path).ok(),
+            next_ns: 0,
+        }
+    }
+
+    fn start_if_due(&mut self, now_ns: u64) {
+        if now_ns < self.next_ns {
+            return;
+        }
+        self.next_ns = now_ns.saturating_add(Self::INTERVAL_NS);
+        if let Some(file) = &self.file {
+            use std::os::fd::AsRawFd;
+            // SAFETY: sync_file_range on an open descriptor of ours; offset 0 and
+            // length 0 mean the whole file; SYNC_FILE_RANGE_WRITE only starts I/O.
+            let rc = unsafe {
+                libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE)
+            };
+            if rc != 0 {
+                tracing::debug!("sync_file_range: {}", std::io::Error::last_os_error());
+                self.file = None;
+            }
+        }
+    }
 }
 
 fn publish_progress(progress: &mut Publication<Tick>, tick: &Tick) -> Result<(), RuntimeError> {

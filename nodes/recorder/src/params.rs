@@ -50,6 +50,11 @@ pub struct RecorderParams {
     /// Messages per topic the recorder holds before its queue grows (lockstep:
     /// at least the simulator's window + `commit_lag_ticks` + 1 ticks' worth).
     pub staging_capacity: usize,
+    /// Run at `SCHED_IDLE` (CPU time that nothing else wants, first), so that
+    /// recording takes as little as it can from the control path; in lockstep
+    /// the simulator's `recorder_window_steps` bounds how far behind it may
+    /// fall, and the simulator waits for it beyond that, so nothing is lost.
+    pub idle_priority: bool,
 }
 
 impl Default for RecorderParams {
@@ -64,6 +69,7 @@ impl Default for RecorderParams {
             commit_lag_ticks: 2,
             subscriber_buffer: 64,
             staging_capacity: 16,
+            idle_priority: true,
         }
     }
 }
