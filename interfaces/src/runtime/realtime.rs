@@ -108,14 +108,15 @@ fn set_affinity(cpus: &[usize]) -> Result<(), std::io::Error> {
 /// at idle priority it mostly fills the gaps and catches up through its
 /// queues). It still runs when the machine is busy, slowly (CFS gives it a
 /// small weight, not none). Lowering one's own priority needs no privilege.
-pub fn run_at_idle_priority() -> Result<(), String> {
+pub fn run_at_idle_priority() -> Result<(), std::io::Error> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: sched_setscheduler on this process (pid 0) with a valid param.
     let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
-    if rc != 0 {
-        return Err(format!("SCHED_IDLE: {}", std::io::Error::last_os_error()));
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
     }
-    Ok(())
 }
 
 #[cfg(test)]

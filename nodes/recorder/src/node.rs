@@ -218,7 +218,7 @@ pub fn run(
     if params.idle_priority
         && let Err(e) = interfaces::runtime::realtime::run_at_idle_priority()
     {
-        tracing::warn!("recording at normal priority: {e}");
+        tracing::warn!("recording at normal priority (SCHED_IDLE refused: {e})");
     }
     let named = topics.by_name();
     if named.is_empty() {
