@@ -9,6 +9,7 @@
 
 mod support;
 
+mod bench;
 mod hokuyo;
 mod pioneer;
 mod record;

@@ -143,6 +143,21 @@ pub enum BenchKind {
         #[arg(long)]
         json: bool,
     },
+    /// Detection → wheel command through the chapter 5 pipeline's processes,
+    /// beside the wake-up floor, a Unix-socket baseline and a payload sweep.
+    Latency(crate::bench_latency::LatencyArgs),
+    /// All of them: latency, estimator, sim; one markdown table.
+    All {
+        /// Write the markdown here too.
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// Samples of the latency bench.
+        #[arg(long, default_value_t = 100_000)]
+        samples: usize,
+    },
+    /// (internal) one stage of a relay chain of `bench latency`.
+    #[command(hide = true)]
+    Stage(crate::bench_transport::StageArgs),
     /// (internal) the echoing peer of `bench ipc`.
     #[command(hide = true)]
     Peer {
@@ -159,7 +174,7 @@ pub enum BenchKind {
 }
 
 /// Latency percentiles of one series, µs.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Percentiles {
     pub p50: f64,
     pub p99: f64,
@@ -209,18 +224,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             steps,
             json,
         } => {
-            #[derive(Serialize)]
-            struct Row {
-                particles: usize,
-                step_us_median: f64,
-            }
-            let rows: Vec<Row> = estimator::bench(&particles, steps)
-                .into_iter()
-                .map(|(particles, step_us_median)| Row {
-                    particles,
-                    step_us_median,
-                })
-                .collect();
+            let rows = estimator_rows(&particles, steps);
             if json {
                 println!("{}", serde_json::to_string_pretty(&rows)?);
             } else {
@@ -239,6 +243,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
             }
             Ok(())
         }
+        BenchKind::Latency(args) => crate::bench_latency::main(&args),
+        BenchKind::All { output, samples } => crate::bench_all::run(samples, output.as_deref()),
+        BenchKind::Stage(args) => crate::bench_transport::stage(args),
         BenchKind::Peer {
             transport,
             size,
@@ -299,6 +306,30 @@ fn ipc(samples: usize, json: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// One particle count of `bench estimator`.
+#[derive(Debug, Serialize)]
+pub struct EstimatorRow {
+    pub particles: usize,
+    pub step_us_median: f64,
+}
+
+/// The particle filter's step time at each count, on one core.
+pub fn estimator_rows(particles: &[usize], steps: usize) -> Vec<EstimatorRow> {
+    estimator::bench(particles, steps)
+        .into_iter()
+        .map(|(particles, step_us_median)| EstimatorRow {
+            particles,
+            step_us_median,
+        })
+        .collect()
+}
+
+/// The wake-up floor: one-way latencies of a 64-byte ping-pong (notify, wake,
+/// receive; nothing else), ns.
+pub(crate) fn floor_wakeup_ns(round_trips: usize) -> Result<Vec<u64>> {
+    iceoryx_pingpong::<Ping64>(round_trips)
 }
 
 fn spawn_peer(args: &[String]) -> Result<Child> {

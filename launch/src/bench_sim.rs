@@ -18,21 +18,21 @@ use sim::simulation::{RobotSetup, Simulation};
 use crate::bench::Percentiles;
 
 #[derive(Debug, Serialize)]
-struct SimBench {
-    real_time_factor: f64,
-    sim_seconds: f64,
-    wall_seconds: f64,
-    steps: u64,
-    robots: usize,
-    scans: u64,
-    laser_scan_us: Vec<LaserCost>,
+pub struct SimBench {
+    pub real_time_factor: f64,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub steps: u64,
+    pub robots: usize,
+    pub scans: u64,
+    pub laser_scan_us: Vec<LaserCost>,
 }
 
 #[derive(Debug, Serialize)]
-struct LaserCost {
-    obstacles: usize,
-    beams: usize,
-    per_scan_us: Percentiles,
+pub struct LaserCost {
+    pub obstacles: usize,
+    pub beams: usize,
+    pub per_scan_us: Percentiles,
 }
 
 fn repo_file(rel: &str) -> std::path::PathBuf {
@@ -53,6 +53,31 @@ fn robots(starts: &[(&str, Pose2, Option<&str>)]) -> Result<Vec<RobotSetup>> {
 }
 
 pub fn run(seconds: f64, json: bool) -> Result<()> {
+    let result = measure(seconds)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&result)?);
+    } else {
+        println!(
+            "simulator alone, chapter 5 world, {} robots with lasers: {:.1} s simulated in {:.3} s = {:.0}x real time",
+            result.robots, result.sim_seconds, result.wall_seconds, result.real_time_factor
+        );
+        println!(
+            "{:>10} {:>6} {:>10} {:>10} {:>10}",
+            "obstacles", "beams", "p50 µs", "p99 µs", "max µs"
+        );
+        for cost in &result.laser_scan_us {
+            let p = &cost.per_scan_us;
+            println!(
+                "{:>10} {:>6} {:>10.1} {:>10.1} {:>10.1}",
+                cost.obstacles, cost.beams, p.p50, p.p99, p.max
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Runs the simulator alone for `seconds` of stack time, then the laser costs.
+pub fn measure(seconds: f64) -> Result<SimBench> {
     anyhow::ensure!(seconds > 0.0, "--seconds must be > 0");
     let world = sim::world::load_world(&repo_file("launch/worlds/ch5.toml"))?;
     let team = robots(&[
@@ -92,7 +117,7 @@ pub fn run(seconds: f64, json: bool) -> Result<()> {
     for obstacles in [0usize, 8, 32, 128] {
         laser_scan_us.push(laser_cost(obstacles)?);
     }
-    let result = SimBench {
+    Ok(SimBench {
         real_time_factor: sim_seconds / wall,
         sim_seconds,
         wall_seconds: wall,
@@ -100,27 +125,7 @@ pub fn run(seconds: f64, json: bool) -> Result<()> {
         robots: n,
         scans,
         laser_scan_us,
-    };
-    if json {
-        println!("{}", serde_json::to_string_pretty(&result)?);
-    } else {
-        println!(
-            "simulator alone, chapter 5 world, {} robots with lasers: {:.1} s simulated in {:.3} s = {:.0}x real time",
-            result.robots, result.sim_seconds, result.wall_seconds, result.real_time_factor
-        );
-        println!(
-            "{:>10} {:>6} {:>10} {:>10} {:>10}",
-            "obstacles", "beams", "p50 µs", "p99 µs", "max µs"
-        );
-        for cost in &result.laser_scan_us {
-            let p = &cost.per_scan_us;
-            println!(
-                "{:>10} {:>6} {:>10.1} {:>10.1} {:>10.1}",
-                cost.obstacles, cost.beams, p.p50, p.p99, p.max
-            );
-        }
-    }
-    Ok(())
+    })
 }
 
 /// One robot scanning among `obstacles` disks on a ring around it.

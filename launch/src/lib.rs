@@ -2,8 +2,11 @@
 //! supervisor, and the `node` runner. `main.rs` is only the argument parsing.
 
 pub mod bench;
+pub mod bench_all;
+pub mod bench_latency;
 pub mod bench_recorder;
 pub mod bench_sim;
+pub mod bench_transport;
 pub mod flexibility;
 pub mod introspect;
 pub mod manifest;

@@ -80,6 +80,12 @@ enum Command {
     },
 }
 
+/// Counts allocations, so every node can report its allocations per cycle
+/// (`echelon bench latency`; DESIGN §4).
+#[global_allocator]
+static ALLOCATOR: interfaces::runtime::alloc::CountingAllocator =
+    interfaces::runtime::alloc::CountingAllocator;
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {

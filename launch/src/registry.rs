@@ -331,6 +331,16 @@ pub const KINDS: &[NodeKind] = &[
             Ok(())
         }),
     },
+    NodeKind {
+        name: "latency_probe",
+        summary: "`echelon bench latency`'s synthetic source: camera, bases, laser and tick at a fixed rate, timing every stage",
+        check_params: check::<crate::bench_latency::ProbeParams>,
+        run: |rt, cx| {
+            let params: crate::bench_latency::ProbeParams = parse(&cx.params)?;
+            crate::bench_latency::run_probe(rt, &params, &cx.placement()?)
+        },
+        check_stack: Some(needs_robot),
+    },
 ];
 
 /// The parameters of a node that takes none: an empty table (any key is an error).

@@ -53,6 +53,8 @@ pub struct LaunchOptions {
     pub domain: Domain,
     /// How long a stopped child may take before SIGKILL.
     pub grace: Duration,
+    /// Extra environment of every child (`echelon bench` asks for reports).
+    pub env: Vec<(String, String)>,
 }
 
 /// What happens to the supervisor, in arrival order.
@@ -79,6 +81,16 @@ struct Pending {
 /// goes to a run directory the children read it from (removed afterwards),
 /// every child is this binary. Returns how the stack ended.
 pub fn run_stack(manifest: &Manifest, domain: Domain, grace: Duration) -> Result<Outcome> {
+    run_stack_with_env(manifest, domain, grace, Vec::new())
+}
+
+/// [`run_stack`], with `env` added to every child's environment.
+pub fn run_stack_with_env(
+    manifest: &Manifest,
+    domain: Domain,
+    grace: Duration,
+    env: Vec<(String, String)>,
+) -> Result<Outcome> {
     let run_dir = std::env::temp_dir().join(format!("echelon-{domain}"));
     std::fs::create_dir_all(&run_dir).with_context(|| format!("create {}", run_dir.display()))?;
     let manifest_file = run_dir.join("manifest.toml");
@@ -89,6 +101,7 @@ pub fn run_stack(manifest: &Manifest, domain: Domain, grace: Duration) -> Result
         manifest_file,
         domain,
         grace,
+        env,
     };
     let outcome = launch(manifest, &options);
     let _ = std::fs::remove_dir_all(&run_dir);
@@ -261,6 +274,7 @@ impl Stack<'_> {
             }
         }
         command
+            .envs(self.options.env.iter().map(|(k, v)| (k, v)))
             .env(READY_FD_ENV, READY_FD.to_string())
             .env(interfaces::runtime::DOMAIN_ENV, self.options.domain.name())
             .stdin(Stdio::null())

@@ -24,6 +24,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
 use super::RuntimeError;
+use super::alloc::CycleCounter;
 use super::clock::monotonic_ns;
 
 /// Why the loop woke the node.
@@ -126,6 +127,7 @@ pub(super) fn run<E>(
     deadlines_enabled: bool,
     shutdown: &AtomicBool,
     signals: &SignalPipe,
+    counter: &mut CycleCounter,
     mut on_wake: impl FnMut(Wake) -> Result<Flow, E>,
 ) -> Result<(LoopExit, Option<E>), RuntimeError> {
     // Everything the loop needs is allocated here, once.
@@ -158,6 +160,7 @@ pub(super) fn run<E>(
     let inputs = spec.inputs.len();
 
     loop {
+        counter.cycle();
         if signals.take() {
             return Ok((LoopExit::Signal, None));
         }

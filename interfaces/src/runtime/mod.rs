@@ -11,6 +11,7 @@
 //! at creation, and nothing here touches the heap after start-up (a test in
 //! `tests/` counts allocations to keep it that way).
 
+pub mod alloc;
 mod clock;
 mod domain;
 mod event_loop;
@@ -295,7 +296,17 @@ impl Runtime {
         on_wake: impl FnMut(Wake) -> Result<Flow, E>,
     ) -> Result<LoopExit, LoopError<E>> {
         let deadlines = self.config.mode == Mode::Realtime;
-        match event_loop::run(spec, deadlines, &self.shutdown, &self.signals, on_wake) {
+        let mut counter = alloc::CycleCounter::new(monotonic_ns());
+        let result = event_loop::run(
+            spec,
+            deadlines,
+            &self.shutdown,
+            &self.signals,
+            &mut counter,
+            on_wake,
+        );
+        counter.finish(&self.config.name);
+        match result {
             Ok((_, Some(e))) => Err(LoopError::Node(e)),
             Ok((exit, None)) => Ok(exit),
             Err(e) => Err(LoopError::Runtime(e)),

@@ -70,6 +70,38 @@ impl<T: Message + Debug> Publication<T> {
         Ok(delivered)
     }
 
+    /// Sends a message written in place in shared memory, with no copy of the
+    /// payload: `init` gets the loaned sample and must initialise all of it (a
+    /// camera driver filling its image, a bench filling its payload); then
+    /// the header's sequence number and source are filled in, as by
+    /// [`Publication::publish`], and the sample is sent and notified.
+    ///
+    /// # Safety
+    /// `init` must leave every byte of the `T` initialised to a valid value.
+    pub unsafe fn publish_in_place(
+        &mut self,
+        init: impl FnOnce(&mut std::mem::MaybeUninit<T>),
+    ) -> Result<usize, RuntimeError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::port(&self.topic, "loan a sample", e))?;
+        init(sample.payload_mut());
+        // SAFETY: the caller's contract: `init` initialised the whole payload.
+        let mut sample = unsafe { sample.assume_init() };
+        let header = sample.payload_mut().header_mut();
+        header.seq = self.next_seq;
+        header.source = self.source;
+        let delivered = sample
+            .send()
+            .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
+        self.next_seq += 1;
+        self.notifier
+            .notify()
+            .map_err(|e| RuntimeError::port(&self.topic, "notify", e))?;
+        Ok(delivered)
+    }
+
     /// The sequence number the next message will carry.
     pub fn next_seq(&self) -> u64 {
         self.next_seq
@@ -201,12 +233,20 @@ impl<T: Message + Debug> Subscription<T> {
     }
 
     /// Blocks until a notification arrives or `timeout` passes; true if one came.
-    /// For tools and tests; nodes wait in the event loop instead.
+    /// For tools and tests; nodes wait in the event loop instead. A zero
+    /// timeout only looks: iceoryx2's socket-based wait would take it as
+    /// "forever" (`SO_RCVTIMEO` 0).
     pub fn wait_for_wakeup(&self, timeout: std::time::Duration) -> Result<bool, RuntimeError> {
         let mut woke = false;
-        self.listener
-            .timed_wait(|_| woke = true, timeout)
-            .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+        if timeout < std::time::Duration::from_micros(1) {
+            self.listener
+                .try_wait(|_| woke = true)
+                .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+        } else {
+            self.listener
+                .timed_wait(|_| woke = true, timeout)
+                .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+        }
         Ok(woke)
     }
 

@@ -1,0 +1,693 @@
+//! `echelon bench latency`: from a camera detection to a wheel command, through
+//! the chapter 5 follower pipeline as its real processes (estimator →
+//! reconstructor → reference → controller), in real time, beside the
+//! transports' own costs measured in the same run:
+//!
+//! 1. the floor: one notification and one wake-up between two processes
+//!    (`bench ipc`'s 64-byte ping-pong);
+//! 2. the pipeline: a `latency_probe` process plays camera, bases, laser and
+//!    control tick at a fixed rate and subscribes, beside the next stage, to
+//!    every stage's output; it also times its own ticks (the tick jitter of
+//!    the runtime's interval loop, under the pipeline's load);
+//! 3. the same chain of message sizes through relay processes, over iceoryx2
+//!    and over Unix sockets with per-message serialisation (transport only);
+//! 4. a one-hop payload sweep, 96 B to 1 MiB, over both;
+//! 5. allocations per loop cycle of every pipeline process, counted by the
+//!    processes themselves ([`interfaces::runtime::alloc`]).
+//!
+//! Medians and tails on a shared machine, never asserted in tests.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use interfaces::geometry::Pose2;
+use interfaces::msg::{BaseState, Header, LaserScan, LeaderDetection, Tick};
+use interfaces::robot_model::BodyVelocity;
+use interfaces::runtime::alloc::{AllocationReport, REPORT_DIR_ENV, WARMUP_MS_ENV};
+use interfaces::runtime::{Domain, Flow, LoopExit, LoopSpec, Runtime, Wake, monotonic_ns};
+use interfaces::topic::names;
+use serde::{Deserialize, Serialize};
+
+use crate::bench::Percentiles;
+use crate::bench_transport::{self, ChainTimes, PIPELINE_SIZES, SWEEP_SIZES, Transport};
+use crate::manifest;
+use crate::registry;
+use crate::supervisor::{self, Outcome};
+
+/// What `echelon bench latency` measures, and how long.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LatencyArgs {
+    /// Measured samples of every series (the sweep takes a tenth).
+    #[arg(long, default_value_t = 100_000)]
+    pub samples: usize,
+    /// Rate of the synthetic source, Hz (the pipeline's control tick).
+    #[arg(long, default_value_t = 2000.0)]
+    pub rate_hz: f64,
+    /// The estimator's particle count L: small isolates transport from compute.
+    #[arg(long, default_value_t = 100)]
+    pub particles: usize,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One stage of the pipeline, by the output the probe observes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Hop {
+    /// What the hop covers.
+    pub name: String,
+    pub latency_us: Percentiles,
+}
+
+/// What the probe writes when it has its samples.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ProbeResult {
+    pub hops: Vec<Hop>,
+    pub end_to_end_us: Percentiles,
+    /// |interval between two ticks − period|, µs.
+    pub tick_jitter_us: Percentiles,
+    /// Measured ticks (up to the newest command) without a complete record:
+    /// no command, or a stage's output not seen.
+    pub lost: u64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct SweepRow {
+    pub payload_bytes: usize,
+    pub iceoryx2_us: Percentiles,
+    pub uds_us: Percentiles,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ChainResult {
+    pub transport: Transport,
+    pub hops_us: Vec<Percentiles>,
+    pub end_to_end_us: Percentiles,
+    pub lost: u64,
+}
+
+/// The whole bench, as `--json` prints it.
+#[derive(Debug, Serialize)]
+pub struct LatencyBench {
+    pub samples: usize,
+    pub rate_hz: f64,
+    pub particles: usize,
+    /// The pipeline's hops: detection → estimate → track → reference → command.
+    pub hops: Vec<Hop>,
+    pub end_to_end_us: Percentiles,
+    pub floor_wakeup_us: Percentiles,
+    /// Transports a message crosses from the camera to the base.
+    pub transports_end_to_end: usize,
+    pub relay_iceoryx2_end_to_end_us: Percentiles,
+    pub baseline_uds_end_to_end_us: Percentiles,
+    pub relay_chains: Vec<ChainResult>,
+    pub payload_sweep: Vec<SweepRow>,
+    pub tick_jitter_us: Percentiles,
+    pub allocations: Vec<AllocationReport>,
+    pub lost: u64,
+    pub goals: Goals,
+}
+
+/// The issue's goals, as ratios measured in this run.
+#[derive(Debug, Serialize)]
+pub struct Goals {
+    /// Relay chain over iceoryx2, p99, / (floor p99 × transports); goal ≤ 3.
+    pub transport_overhead_vs_floor: f64,
+    /// Unix-socket chain p99 / iceoryx2 pipeline p99; goal ≥ 5.
+    pub uds_over_pipeline_p99: f64,
+    /// Unix-socket / iceoryx2 one-hop p99 at each sweep size; goal ≥ 5 at 6 KB
+    /// and growing.
+    pub sweep_uds_over_iceoryx2_p99: Vec<(usize, f64)>,
+    /// Allocations in every pipeline process after warm-up; goal 0.
+    pub allocations_per_cycle_max: Option<f64>,
+}
+
+/// Transports from the camera to the base: source → estimator →
+/// reconstructor → reference → controller → base.
+const TRANSPORTS: usize = 5;
+/// Unmeasured warm-up before the probe counts (the filter converges, the track
+/// grows past the slot): seconds of the pipeline's run.
+const WARMUP_S: f64 = 4.0;
+
+pub fn run(args: &LatencyArgs) -> Result<LatencyBench> {
+    if args.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
+    if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 20_000.0) {
+        bail!("--rate-hz must be in (0, 20000], got {}", args.rate_hz);
+    }
+    let progress = |what: &str| eprintln!("echelon bench latency: {what}");
+    progress("floor (two-process wake-up)");
+    let mut floor = crate::bench::floor_wakeup_ns(args.samples.div_ceil(2).min(20_000))?;
+    progress("pipeline (real processes)");
+    let (probe, allocations) = pipeline(args)?;
+    let warmup = (args.rate_hz * 0.5) as usize;
+    let mut chains = Vec::new();
+    for transport in [Transport::Iceoryx2, Transport::Uds] {
+        progress(&format!("relay chain over {transport:?}"));
+        let times = bench_transport::chain(
+            transport,
+            &PIPELINE_SIZES,
+            args.samples,
+            warmup,
+            args.rate_hz,
+            false,
+        )?;
+        chains.push(chain_result(transport, times));
+    }
+    let sweep_samples = (args.samples / 10).max(1);
+    let mut sweep = Vec::new();
+    for size in SWEEP_SIZES {
+        progress(&format!("payload sweep, {size} B"));
+        let one_way = |transport| -> Result<Percentiles> {
+            let mut times = bench_transport::chain(
+                transport,
+                &[size, 96],
+                sweep_samples,
+                warmup,
+                args.rate_hz,
+                true,
+            )?;
+            Ok(Percentiles::of(&mut times.hops[0]))
+        };
+        sweep.push(SweepRow {
+            payload_bytes: size,
+            iceoryx2_us: one_way(Transport::Iceoryx2)?,
+            uds_us: one_way(Transport::Uds)?,
+        });
+    }
+    let floor = Percentiles::of(&mut floor);
+    let relay_iox = chains[0].end_to_end_us.clone();
+    let uds = chains[1].end_to_end_us.clone();
+    let goals = Goals {
+        transport_overhead_vs_floor: relay_iox.p99 / (floor.p99 * TRANSPORTS as f64),
+        uds_over_pipeline_p99: uds.p99 / probe.end_to_end_us.p99,
+        sweep_uds_over_iceoryx2_p99: sweep
+            .iter()
+            .map(|r| (r.payload_bytes, r.uds_us.p99 / r.iceoryx2_us.p99))
+            .collect(),
+        allocations_per_cycle_max: allocations
+            .iter()
+            .map(|a| a.allocations.map(|n| n as f64 / a.cycles.max(1) as f64))
+            .try_fold(0.0f64, |m, a| a.map(|a| m.max(a))),
+    };
+    Ok(LatencyBench {
+        samples: args.samples,
+        rate_hz: args.rate_hz,
+        particles: args.particles,
+        hops: probe.hops,
+        end_to_end_us: probe.end_to_end_us,
+        floor_wakeup_us: floor,
+        transports_end_to_end: TRANSPORTS,
+        relay_iceoryx2_end_to_end_us: relay_iox,
+        baseline_uds_end_to_end_us: uds,
+        relay_chains: chains,
+        payload_sweep: sweep,
+        tick_jitter_us: probe.tick_jitter_us,
+        allocations,
+        lost: probe.lost,
+        goals,
+    })
+}
+
+fn chain_result(transport: Transport, mut times: ChainTimes) -> ChainResult {
+    ChainResult {
+        transport,
+        hops_us: times.hops.iter_mut().map(|h| Percentiles::of(h)).collect(),
+        end_to_end_us: Percentiles::of(&mut times.end_to_end),
+        lost: times.lost,
+    }
+}
+
+/// The pipeline's manifest: a leader and a follower, the follower's four
+/// algorithm processes with Table 5.1's parameters (but L), and the probe.
+fn pipeline_manifest(args: &LatencyArgs, output: &Path) -> String {
+    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../robots/p3at.urdf");
+    format!(
+        r#"name = "bench-latency"
+mode = "realtime"
+
+[robots.leader]
+urdf = {urdf:?}
+role = "leader"
+
+[robots.f1]
+urdf = {urdf:?}
+leader = "leader"
+
+[process.f1-estimator]
+kind = "estimator"
+robot = "f1"
+params = {{ particles = {particles}, resample_threshold = {threshold} }}
+
+[process.f1-reconstructor]
+kind = "reconstructor"
+robot = "f1"
+after = ["f1-estimator"]
+params = {{ min_spacing_m = 0.05, window_poses = 256 }}
+
+[process.f1-reference]
+kind = "reference"
+robot = "f1"
+after = ["f1-reconstructor"]
+params = {{ slot_along_m = 1.5, slot_left_m = 0.5, curvature_fit_half_width_m = 0.3 }}
+
+[process.f1-controller]
+kind = "controller"
+robot = "f1"
+after = ["f1-reference"]
+params = {{ strategy = "flexible" }}
+
+[process.probe]
+kind = "latency_probe"
+robot = "f1"
+after = ["f1-controller"]
+ends_stack = true
+params = {{ samples = {samples}, rate_hz = {rate}, warmup_s = {warmup}, output = {output:?} }}
+"#,
+        urdf = urdf.display().to_string(),
+        particles = args.particles,
+        threshold = args.particles / 2,
+        samples = args.samples,
+        rate = args.rate_hz,
+        warmup = WARMUP_S,
+        output = output.display().to_string(),
+    )
+}
+
+/// Runs the pipeline with its probe; the probe's result and every process's
+/// allocation report.
+fn pipeline(args: &LatencyArgs) -> Result<(ProbeResult, Vec<AllocationReport>)> {
+    let dir = std::env::temp_dir().join(format!("echelon-bench-latency-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+    let result = (|| {
+        let output = dir.join("probe.json");
+        let file = dir.join("pipeline.toml");
+        std::fs::write(&file, pipeline_manifest(args, &output))
+            .with_context(|| format!("write {}", file.display()))?;
+        let manifest = manifest::load(&file, &[], &registry::kind_specs())?;
+        registry::check_stack(&manifest)?;
+        let reports = dir.join("alloc");
+        std::fs::create_dir_all(&reports)?;
+        let env = vec![
+            (REPORT_DIR_ENV.to_owned(), reports.display().to_string()),
+            // Counting starts about when the probe starts measuring (the
+            // nodes start a little before the probe).
+            (
+                WARMUP_MS_ENV.to_owned(),
+                ((WARMUP_S * 1000.0) as u64).to_string(),
+            ),
+        ];
+        let outcome = supervisor::run_stack_with_env(
+            &manifest,
+            Domain::generate("bench-latency"),
+            Duration::from_secs(3),
+            env,
+        )?;
+        if !matches!(outcome, Outcome::Finished(_)) {
+            bail!("the pipeline stack ended before the probe had its samples: {outcome:?}");
+        }
+        let probe: ProbeResult = serde_json::from_str(
+            &std::fs::read_to_string(&output)
+                .with_context(|| format!("read {}", output.display()))?,
+        )
+        .context("the probe's result")?;
+        let mut allocations = Vec::new();
+        for entry in std::fs::read_dir(&reports)? {
+            let path = entry?.path();
+            let report: AllocationReport = serde_json::from_str(&std::fs::read_to_string(&path)?)
+                .with_context(|| format!("{}", path.display()))?;
+            allocations.push(report);
+        }
+        allocations.sort_by(|a, b| a.process.cmp(&b.process));
+        Ok((probe, allocations))
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
+// ---------------------------------------------------------------------------
+// The probe: a node of the pipeline's stack
+// ---------------------------------------------------------------------------
+
+/// `params` of a `latency_probe` process (started by `echelon bench latency`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProbeParams {
+    /// Measured commands to collect.
+    pub samples: usize,
+    /// Tick rate, Hz.
+    pub rate_hz: f64,
+    /// Unmeasured seconds first.
+    pub warmup_s: f64,
+    /// Where the result goes (JSON).
+    pub output: PathBuf,
+    /// The leader's (and the follower's) speed, m/s.
+    #[serde(default = "default_speed")]
+    pub speed_mps: f64,
+}
+
+fn default_speed() -> f64 {
+    0.8
+}
+
+impl crate::registry::NodeParams for ProbeParams {
+    fn validate(&self) -> Result<(), String> {
+        if self.samples == 0 {
+            return Err("samples must be at least 1".into());
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 20_000.0) {
+            return Err(format!(
+                "rate_hz must be in (0, 20000], got {}",
+                self.rate_hz
+            ));
+        }
+        if !(self.warmup_s.is_finite() && self.warmup_s >= 0.0) {
+            return Err(format!("warmup_s must be ≥ 0, got {}", self.warmup_s));
+        }
+        if !(self.speed_mps.is_finite() && self.speed_mps.abs() <= 2.0) {
+            return Err(format!(
+                "speed_mps must be in [-2, 2], got {}",
+                self.speed_mps
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Ticks in flight, by their stamp.
+const IN_FLIGHT: usize = 256;
+
+/// When the probe saw each stage's output of one tick (ns, monotonic; 0: not yet).
+#[derive(Debug, Clone, Copy, Default)]
+struct Flight {
+    stamp: u64,
+    tick: u64,
+    seen: [u64; 3],
+}
+
+/// The probe's measurement state, allocated before the loop.
+struct Probe {
+    flights: [Flight; IN_FLIGHT],
+    next: usize,
+    hops: [Vec<u64>; 4],
+    end_to_end: Vec<u64>,
+    intervals: Vec<u64>,
+    measure_from_ns: u64,
+    samples: usize,
+    /// Tick number of the first measured tick, and of the newest command.
+    first_measured: Option<u64>,
+    newest_command: u64,
+    /// Commands of measured ticks that arrived.
+    commands: u64,
+}
+
+impl Probe {
+    fn find(&mut self, stamp: u64) -> Option<&mut Flight> {
+        // Newest first: outputs come in order, a few ticks behind at most.
+        (0..IN_FLIGHT)
+            .map(|back| (self.next + IN_FLIGHT - 1 - back) % IN_FLIGHT)
+            .find(|&i| self.flights[i].stamp == stamp)
+            .map(|i| &mut self.flights[i])
+    }
+
+    fn stage(&mut self, stage: usize, stamp: u64, now: u64) {
+        if let Some(f) = self.find(stamp) {
+            f.seen[stage] = now;
+        }
+    }
+
+    /// The command of tick `stamp` came at `now`: every hop of it, if all were
+    /// seen and it is measured.
+    fn command(&mut self, stamp: u64, now: u64) {
+        let measure = stamp >= self.measure_from_ns && self.end_to_end.len() < self.samples;
+        let Some(f) = self.find(stamp).copied() else {
+            return;
+        };
+        if !measure {
+            return;
+        }
+        self.commands += 1;
+        self.newest_command = self.newest_command.max(f.tick);
+        if self.first_measured.is_none() {
+            self.first_measured = Some(f.tick);
+        }
+        if f.seen.contains(&0) {
+            return;
+        }
+        let times = [f.stamp, f.seen[0], f.seen[1], f.seen[2], now];
+        for (hop, w) in self.hops.iter_mut().zip(times.windows(2)) {
+            hop.push(w[1].saturating_sub(w[0]));
+        }
+        self.end_to_end.push(now.saturating_sub(f.stamp));
+    }
+}
+
+/// The probe's loop: every tick, a detection of a leader 1.5 m ahead, both
+/// bases driving straight at `speed_mps`, an empty scan, then the tick; and on
+/// every stage's output, its time.
+pub fn run_probe(
+    rt: &Runtime,
+    params: &ProbeParams,
+    placement: &interfaces::runtime::Placement,
+) -> Result<LoopExit> {
+    let robot = placement.robot.name.as_str();
+    let leader = placement
+        .leader
+        .as_ref()
+        .map(|l| l.name.as_str())
+        .context("the latency probe's robot needs a leader in the manifest")?;
+    let drive = placement.robot.drive;
+    let mut detection = rt.publish(&names::LEADER_DETECTION.of(robot))?;
+    let mut own_base = rt.publish(&names::BASE.of(robot))?;
+    let mut leader_base = rt.publish(&names::BASE.of(leader))?;
+    let mut scan_out = rt.publish(&names::SCAN.of(robot))?;
+    let mut clock = rt.publish(&names::CLOCK.name())?;
+    let estimate = rt.subscribe(&names::LEADER_ESTIMATE.of(robot))?;
+    let track = rt.subscribe(&names::LEADER_TRACK.of(robot))?;
+    let reference = rt.subscribe(&names::REFERENCE.of(robot))?;
+    let command = rt.subscribe(&names::CMD.of(robot))?;
+
+    let period_ns = (1e9 / params.rate_hz) as u64;
+    let warmup_ticks = (params.warmup_s * params.rate_hz) as usize;
+    let mut probe = Box::new(Probe {
+        flights: [Flight::default(); IN_FLIGHT],
+        next: 0,
+        hops: std::array::from_fn(|_| Vec::with_capacity(params.samples)),
+        end_to_end: Vec::with_capacity(params.samples),
+        intervals: Vec::with_capacity(params.samples + warmup_ticks + 16),
+        measure_from_ns: u64::MAX,
+        samples: params.samples,
+        first_measured: None,
+        newest_command: 0,
+        commands: 0,
+    });
+    let mut scan = Box::new(LaserScan::empty());
+    scan.angle_min_rad = -135f64.to_radians();
+    scan.angle_increment_rad = 0.25f64.to_radians();
+    scan.range_min_m = 0.1;
+    scan.range_max_m = 30.0;
+    let velocity = BodyVelocity {
+        v_mps: params.speed_mps,
+        omega_radps: 0.0,
+    };
+    let wheels = drive.wheels_from_body(velocity);
+    let mut x_m = 0.0;
+    let mut step: u64 = 0;
+    let mut last_tick_ns: Option<u64> = None;
+    rt.ready();
+    tracing::info!(
+        "latency probe: {} Hz, {} s warm-up, then {} samples",
+        params.rate_hz,
+        params.warmup_s,
+        params.samples
+    );
+    let spec = LoopSpec::new()
+        .input(estimate.listener())
+        .input(track.listener())
+        .input(reference.listener())
+        .input(command.listener())
+        .interval(Duration::from_nanos(period_ns));
+    let exit = rt.run_loop(spec, |wake| {
+        let now = monotonic_ns();
+        match wake {
+            Wake::Interval => {
+                if let Some(last) = last_tick_ns {
+                    probe
+                        .intervals
+                        .push(now.saturating_sub(last).abs_diff(period_ns));
+                }
+                last_tick_ns = Some(now);
+                step += 1;
+                let t = monotonic_ns();
+                if step as usize == warmup_ticks + 1 {
+                    probe.measure_from_ns = t;
+                }
+                x_m += params.speed_mps * period_ns as f64 * 1e-9;
+                let header = Header::new(t);
+                detection.publish(&LeaderDetection::new(
+                    header,
+                    Some(1.5f64.hypot(0.3)),
+                    Some(0.3f64.atan2(1.5)),
+                    Some(0.0),
+                    0.9,
+                ))?;
+                own_base.publish(&BaseState::new(
+                    header,
+                    wheels,
+                    Pose2::new(x_m, 0.0, 0.0),
+                    velocity,
+                ))?;
+                leader_base.publish(&BaseState::new(
+                    header,
+                    wheels,
+                    Pose2::new(x_m + 1.5, 0.3, 0.0),
+                    velocity,
+                ))?;
+                scan.header = header;
+                scan_out.publish(&scan)?;
+                let slot = probe.next;
+                probe.flights[slot] = Flight {
+                    stamp: t,
+                    tick: step,
+                    seen: [0; 3],
+                };
+                probe.next = (slot + 1) % IN_FLIGHT;
+                clock.publish(&Tick {
+                    header,
+                    step,
+                    period_ns,
+                })?;
+            }
+            Wake::Input(0) => {
+                estimate.for_each(|m| probe.stage(0, m.header.stamp_ns, now))?;
+            }
+            Wake::Input(1) => {
+                track.for_each(|m| probe.stage(1, m.header.stamp_ns, now))?;
+            }
+            Wake::Input(2) => {
+                reference.for_each(|m| probe.stage(2, m.header.stamp_ns, now))?;
+            }
+            Wake::Input(_) => {
+                command.for_each(|m| probe.command(m.header.stamp_ns, now))?;
+                if probe.end_to_end.len() >= probe.samples {
+                    return Ok(Flow::Stop);
+                }
+            }
+            Wake::DeadlineMissed(_) => {}
+        }
+        Ok::<_, interfaces::runtime::RuntimeError>(Flow::Continue)
+    });
+    let exit = exit.map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let names = [
+        "source → estimator (tick to leader estimate)",
+        "estimator → reconstructor (to leader track)",
+        "reconstructor → reference",
+        "reference → controller (to the command at the base)",
+    ];
+    let result = ProbeResult {
+        hops: names
+            .iter()
+            .zip(probe.hops.iter_mut())
+            .map(|(name, samples)| Hop {
+                name: (*name).to_owned(),
+                latency_us: Percentiles::of(samples),
+            })
+            .collect(),
+        // Measured ticks up to the newest command that got none, or whose
+        // stages were not all seen.
+        lost: probe.first_measured.map_or(0, |first| {
+            (probe.newest_command + 1 - first).saturating_sub(probe.end_to_end.len() as u64)
+        }),
+        end_to_end_us: Percentiles::of(&mut probe.end_to_end),
+        tick_jitter_us: Percentiles::of(&mut probe.intervals),
+    };
+    if exit == LoopExit::Stopped {
+        let json = serde_json::to_string_pretty(&result)?;
+        std::fs::write(&params.output, json)
+            .with_context(|| format!("write {}", params.output.display()))?;
+    }
+    Ok(exit)
+}
+
+// ---------------------------------------------------------------------------
+// Printing
+// ---------------------------------------------------------------------------
+
+fn row(name: &str, p: &Percentiles) -> String {
+    format!(
+        "| {name} | {:.1} | {:.1} | {:.1} | {:.1} | {} |\n",
+        p.p50, p.p99, p.p999, p.max, p.samples
+    )
+}
+
+/// The bench as markdown tables.
+pub fn table(b: &LatencyBench) -> String {
+    let mut out = String::new();
+    out.push_str(&format!(
+        "Detection → command, chapter 5 follower pipeline, {} Hz, L = {}, {} samples\n\n",
+        b.rate_hz, b.particles, b.samples
+    ));
+    out.push_str(
+        "| series | p50 µs | p99 µs | p99.9 µs | max µs | samples |\n|---|---|---|---|---|---|\n",
+    );
+    out.push_str(&row(
+        "**pipeline end to end (iceoryx2, real nodes)**",
+        &b.end_to_end_us,
+    ));
+    for hop in &b.hops {
+        out.push_str(&row(&format!("  hop: {}", hop.name), &hop.latency_us));
+    }
+    out.push_str(&row(
+        "floor: one wake-up between two processes",
+        &b.floor_wakeup_us,
+    ));
+    out.push_str(&row(
+        "relay chain, same sizes, iceoryx2",
+        &b.relay_iceoryx2_end_to_end_us,
+    ));
+    out.push_str(&row(
+        "relay chain, same sizes, Unix sockets + serialisation",
+        &b.baseline_uds_end_to_end_us,
+    ));
+    out.push_str(&row("control-tick jitter |Δt − T|", &b.tick_jitter_us));
+    out.push_str("\nOne hop, by payload (p50 / p99 µs)\n\n| payload | iceoryx2 | Unix socket | p99 ratio |\n|---|---|---|---|\n");
+    for r in &b.payload_sweep {
+        out.push_str(&format!(
+            "| {} B | {:.1} / {:.1} | {:.1} / {:.1} | {:.1}× |\n",
+            r.payload_bytes,
+            r.iceoryx2_us.p50,
+            r.iceoryx2_us.p99,
+            r.uds_us.p50,
+            r.uds_us.p99,
+            r.uds_us.p99 / r.iceoryx2_us.p99
+        ));
+    }
+    out.push_str("\nAllocations per loop cycle after warm-up\n\n| process | cycles | allocations |\n|---|---|---|\n");
+    for a in &b.allocations {
+        out.push_str(&format!(
+            "| {} | {} | {} |\n",
+            a.process,
+            a.cycles,
+            a.allocations
+                .map_or("not counted".to_owned(), |n| n.to_string())
+        ));
+    }
+    let g = &b.goals;
+    out.push_str(&format!(
+        "\nGoals: relay p99 / (floor p99 × {} transports) = {:.2} (≤ 3); Unix-socket chain p99 / pipeline p99 = {:.2} (≥ 5); lost commands {}\n",
+        b.transports_end_to_end, g.transport_overhead_vs_floor, g.uds_over_pipeline_p99, b.lost
+    ));
+    out
+}
+
+pub fn main(args: &LatencyArgs) -> Result<()> {
+    let bench = run(args)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&bench)?);
+    } else {
+        print!("{}", table(&bench));
+    }
+    Ok(())
+}
