@@ -10,6 +10,7 @@
 mod support;
 
 mod hokuyo;
+mod leader_follower;
 mod pioneer;
 mod record;
 mod scenario;

@@ -10,8 +10,14 @@ const RUN_TIMEOUT: Duration = Duration::from_secs(600);
 
 /// Runs the manifest with the recording at `path`; returns the launcher's log.
 fn run(path: &std::path::Path) -> Vec<String> {
-    let domain = unique_domain("table51");
-    let manifest = support::repo().join("launch/sim/flexible.toml");
+    run_recorded("launch/sim/flexible.toml", "table51", path)
+}
+
+/// Runs the shipped manifest `rel` (from the repository root) as a user would,
+/// recording to `path`; returns the launcher's log.
+pub fn run_recorded(rel: &str, tag: &str, path: &std::path::Path) -> Vec<String> {
+    let domain = unique_domain(tag);
+    let manifest = support::repo().join(rel);
     let record = path.display().to_string();
     let mut stack = LaunchedStack::launch(&manifest, &domain, &["--record", &record]);
     let status = stack

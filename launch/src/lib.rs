@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod bench_recorder;
 pub mod bench_sim;
+pub mod chapter4;
 pub mod flexibility;
 pub mod introspect;
 pub mod manifest;

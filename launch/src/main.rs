@@ -144,6 +144,15 @@ fn main() -> ExitCode {
                             file.display()
                         ),
                     }
+                    // Chapter 4: (4.10), (4.13), k_αo per leader_follower controller.
+                    for (process, report) in echelon::chapter4::conditions(&m) {
+                        for line in report.lines() {
+                            println!("{process}: {line}");
+                        }
+                        for warning in report.warnings() {
+                            eprintln!("echelon: warning: {}: {process}: {warning}", file.display());
+                        }
+                    }
                     println!(
                         "{}: ok: stack {:?}, {} process(es) in start order: {}",
                         file.display(),

@@ -198,7 +198,7 @@ pub const KINDS: &[NodeKind] = &[
     },
     NodeKind {
         name: "controller",
-        summary: "formation controllers: flexible (ch. 5, eqs. 5.21/5.31), path (eqs. 4.11-4.12, Alg. 4.1)",
+        summary: "formation controllers: flexible (ch. 5, eqs. 5.21/5.31), path (eqs. 4.11-4.12, Alg. 4.1), leader_follower (ch. 4, eqs. 4.7-4.9, Alg. 4.1-4.2)",
         check_params: check::<controller::ControllerParams>,
         run: |rt, cx| {
             let mut params: controller::ControllerParams = parse(&cx.params)?;

@@ -6,7 +6,10 @@
 //!   (5.21) in the safe region and the multi-objective law (5.31) near obstacles
 //!   and neighbours;
 //! - `path` ([`path`]): a leader drives a waypoint path with (4.11, 4.12) and the
-//!   obstacle avoidance of Algorithm 4.1.
+//!   obstacle avoidance of Algorithm 4.1;
+//! - `leader_follower` (chapter 4, [`leader_follower`]): a follower keeps its leader
+//!   at (ρ_d, α_d) from camera detections with (4.7)–(4.9), Algorithm 4.1 on top,
+//!   and Algorithm 4.2 when the leader is lost.
 //!
 //! Libraries the other chapters share: [`constraints`] (the bounded constraint
 //! functions and potential of ALGORITHMS §2) and [`flexibility`] (Theorems 5.1 and
@@ -16,10 +19,13 @@
 pub mod constraints;
 pub mod flexibility;
 pub mod flexible;
+pub mod leader_follower;
 pub mod node;
 pub mod obstacle;
 pub mod params;
 pub mod path;
 
 pub use node::{ControllerError, run};
-pub use params::{ControllerParams, FlexibleParams, ParamsError, PathParams, StrategyKind};
+pub use params::{
+    ControllerParams, FlexibleParams, LeaderFollowerParams, ParamsError, PathParams, StrategyKind,
+};

@@ -4,6 +4,9 @@
 //! - `flexible`: triggered by `{r}/reference`; reads `{r}/leader_estimate`,
 //!   `{r}/scan` and `{r}/base` (published before the reference of the same tick).
 //! - `path`: triggered by `sim/clock`; reads `{r}/pose` and `{r}/scan`.
+//! - `leader_follower`: triggered by `sim/clock`; reads `{r}/base` (wheel odometry),
+//!   `{r}/scan` and `{r}/leader_detection`. A missing or empty detection is not
+//!   stale input but a lost leader (Algorithm 4.2); stale odometry or laser stops.
 //!
 //! Both publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
 //! trigger's time t_k (the simulator matches the command's stamp exactly; the
@@ -20,8 +23,8 @@
 use std::time::Duration;
 
 use interfaces::msg::{
-    BaseCommand, BaseState, ControlStatus, Header, LaserScan, LocalisationPose, Message,
-    RelativePoseEstimate, StopReason, Strategy,
+    BaseCommand, BaseState, ControlStatus, Header, LaserScan, LeaderDetection, LocalisationPose,
+    Message, RelativePoseEstimate, StopReason, Strategy,
 };
 use interfaces::robot_model::{BodyVelocity, VelocityLimits};
 use interfaces::runtime::{
@@ -31,6 +34,7 @@ use interfaces::runtime::{
 use interfaces::topic::names;
 
 use crate::flexible::{FlexibleController, Law, ReferenceInput};
+use crate::leader_follower::{self, LeaderFollower, Phase};
 use crate::obstacle::{Mask, mount_from_params, nearest_point};
 use crate::params::{ControllerParams, ParamsError, StrategyKind};
 
@@ -56,6 +60,7 @@ pub fn run(
     match params.strategy {
         StrategyKind::Flexible => run_flexible(rt, params, placement),
         StrategyKind::Path => run_path(rt, params, placement),
+        StrategyKind::LeaderFollower => run_leader_follower(rt, params, placement),
     }
 }
 
@@ -335,6 +340,155 @@ fn run_flexible(
     Ok(exit)
 }
 
+/// Ts for a virtual target: the tick's period, else the stamp step.
+fn tick_dt_s(period_ns: u64, t_ns: u64, last_tick_ns: Option<u64>) -> f64 {
+    match (period_ns, last_tick_ns) {
+        (p, _) if p > 0 => p as f64 * 1e-9,
+        (_, Some(prev)) if t_ns > prev => (t_ns - prev) as f64 * 1e-9,
+        _ => 0.0,
+    }
+}
+
+fn run_leader_follower(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    let lp = params.leader_follower_params();
+    let config = lp.config()?;
+    let mut follower = LeaderFollower::new(config);
+    let robot = placement.robot.name.as_str();
+    let clock = rt.subscribe(&names::CLOCK.name())?;
+    let base = rt.subscribe(&names::BASE.of(robot))?;
+    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    let detection = rt.subscribe(&names::LEADER_DETECTION.of(robot))?;
+    let mut out = Outputs::open(rt, placement, Strategy::LeaderFollower)?;
+    rt.ready();
+
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mount = mount_from_params(params.laser_mount);
+    let mask_radius = placement
+        .leader
+        .as_ref()
+        .map_or(placement.robot.radius_m, |l| l.radius_m)
+        + lp.mask_margin_m;
+    let mut base_in: Sampler<BaseState> = Sampler::new();
+    let mut detection_in: Sampler<LeaderDetection> = Sampler::new();
+    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
+    let mut last_tick_ns: Option<u64> = None;
+    // The stamp of the newest detection handed to the law: each is used once.
+    let mut used_detection_ns: Option<u64> = None;
+    let mut phase = Phase::Waiting;
+    if let Some(c) = lp.conditions() {
+        for line in c.lines() {
+            tracing::info!("{robot}: {line}");
+        }
+    }
+    tracing::info!(
+        "leader_follower controller for {robot}: rho_d = {} m, alpha_d = {} deg, stop after {} s of stale odometry or laser",
+        lp.rho_d_m,
+        lp.alpha_d_deg,
+        params.input_timeout_s
+    );
+
+    let lockstep = rt.mode() == Mode::Lockstep;
+    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
+    let exit = rt
+        .run_loop(spec, |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    let Some(tick) = clock.latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    let t = tick.header.stamp_ns;
+                    rt.clock().observe(t);
+                    let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
+                    last_tick_ns = Some(t);
+                    let b = base_in.sample(&base, t, lockstep)?.copied();
+                    // Not waited for: a camera frame is not due every tick, and the
+                    // simulator publishes it before the tick in lockstep.
+                    let d = detection_in.sample(&detection, t, false)?.copied();
+                    let mut status = out.status(t);
+                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+                        && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns);
+                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
+                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+                    let (Some(b), Some(scan_now), true) = (b, scan_now, inputs_fresh && scan_fresh)
+                    else {
+                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
+                        return Ok(Flow::Continue);
+                    };
+                    if !b.odom.is_finite() {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    if b.estop() {
+                        out.stop(t, StopReason::EmergencyStop, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    // A new detection of the leader, fresh, with range and bearing.
+                    let seen = d.and_then(|d| {
+                        let stamp = d.header.stamp_ns;
+                        let new = used_detection_ns.is_none_or(|u| stamp > u);
+                        if !(new && fresh(t, Some(stamp), timeout_ns)) {
+                            return None;
+                        }
+                        used_detection_ns = Some(stamp);
+                        Some((d.range_m()?, d.bearing_rad()?))
+                    });
+                    // The leader's laser points are not obstacles while it is tracked
+                    // (where it was last seen, carried by odometry).
+                    let leader = follower.leader_body(&b.odom);
+                    let mask = [leader_follower_mask(leader, mask_radius)];
+                    let masks = if leader.is_some() { &mask[..] } else { &[] };
+                    let obstacle = nearest_point(scan_now, &mount, lp.sensing_range_m, masks);
+                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+                    let step = follower.step(&leader_follower::Input {
+                        t_ns: t,
+                        odom: b.odom,
+                        detection: seen,
+                        obstacle: obstacle.as_ref(),
+                        dt_s,
+                    });
+                    if step.phase != phase {
+                        tracing::info!(
+                            "{robot}: {:?} -> {:?} (t = {:.3} s)",
+                            phase,
+                            step.phase,
+                            t as f64 * 1e-9
+                        );
+                        phase = step.phase;
+                    }
+                    if step.phase == Phase::Lost {
+                        out.stop(t, StopReason::LeaderLost, status)?;
+                    } else if !finite(step.velocity) {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                    } else {
+                        out.send(t, step.velocity, status)?;
+                    }
+                }
+                Wake::DeadlineMissed(_) => {
+                    let now = rt.now_ns();
+                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                }
+                Wake::Interval => {}
+            }
+            Ok::<_, RuntimeError>(Flow::Continue)
+        })
+        .map_err(loop_error)?;
+    final_stop(rt, &mut out);
+    Ok(exit)
+}
+
+/// The disc around the tracked leader whose laser points are not obstacles.
+fn leader_follower_mask(leader: Option<[f64; 2]>, radius_m: f64) -> Mask {
+    Mask {
+        center: leader.unwrap_or([0.0, 0.0]),
+        radius_m,
+    }
+}
+
 fn run_path(
     rt: &Runtime,
     params: &ControllerParams,
@@ -374,12 +528,7 @@ fn run_path(
                     };
                     let t = tick.header.stamp_ns;
                     rt.clock().observe(t);
-                    // Ts for the virtual target: the tick's period, else the stamp step.
-                    let dt_s = match (tick.period_ns, last_tick_ns) {
-                        (p, _) if p > 0 => p as f64 * 1e-9,
-                        (_, Some(prev)) if t > prev => (t - prev) as f64 * 1e-9,
-                        _ => 0.0,
-                    };
+                    let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
                     last_tick_ns = Some(t);
                     let p = pose_in.sample(&pose, t, lockstep)?.copied();
                     let mut status = out.status(t);

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::constraints::{ConstraintError, Potential, Separation};
 use crate::flexible::{FlexibleConfig, MultiObjectiveGains, TrackingGains};
+use crate::leader_follower::{self, Barrier, ConditionReport, LeaderFollowerConfig, SearchConfig};
 use crate::path::{AvoidanceGains, FollowingGains, Path, PathError, PathFollower};
 
 /// The control law a process runs.
@@ -20,6 +21,9 @@ pub enum StrategyKind {
     Flexible,
     /// A leader driving a waypoint path, (4.11, 4.12) with Algorithm 4.1.
     Path,
+    /// Chapter 4: a follower keeping its leader at (ρ_d, α_d) from the camera,
+    /// (4.7)–(4.9) with Algorithms 4.1 and 4.2.
+    LeaderFollower,
 }
 
 impl StrategyKind {
@@ -27,6 +31,7 @@ impl StrategyKind {
         match self {
             StrategyKind::Flexible => "flexible",
             StrategyKind::Path => "path",
+            StrategyKind::LeaderFollower => "leader_follower",
         }
     }
 }
@@ -63,6 +68,9 @@ pub struct ControllerParams {
     /// Parameters of `strategy = "path"` (its waypoints are required).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathParams>,
+    /// Parameters of `strategy = "leader_follower"` (all optional: Table 4.1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leader_follower: Option<LeaderFollowerParams>,
 }
 
 /// `[flexible]`: Table 5.1 by default.
@@ -179,6 +187,104 @@ impl Default for PathParams {
     }
 }
 
+/// `[leader_follower]`: Table 4.1 by default (ALGORITHMS §4), except where noted.
+/// Angles in degrees (`_deg`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LeaderFollowerParams {
+    /// ρ_min = max(d_min, d_safe), ρ_d, ρ_max of (4.4, 4.7) (m).
+    pub rho_min_m: f64,
+    pub rho_d_m: f64,
+    pub rho_max_m: f64,
+    /// α_min, α_d, α_max of (4.4, 4.8).
+    pub alpha_min_deg: f64,
+    pub alpha_d_deg: f64,
+    pub alpha_max_deg: f64,
+    pub beta_rho: f64,
+    pub beta_alpha: f64,
+    pub k_rho: f64,
+    pub delta_rho: f64,
+    pub k_alpha: f64,
+    pub delta_alpha: f64,
+    /// v̄_l (m/s): the leader's speed bound; in a snake formation the same 0.5 for
+    /// follower 2, whose leader is follower 1 (ALGORITHMS §4).
+    pub v_bar_l_mps: f64,
+    /// v̄_f, ω̄_f: the follower's own bounds (every command is saturated to them, and
+    /// to the robot's limits).
+    pub v_bar_f_mps: f64,
+    pub omega_bar_f_radps: f64,
+    /// v_follow of (4.11, 4.12) (m/s), on the way to the last seen leader position.
+    pub v_follow_mps: f64,
+    pub k1: f64,
+    pub k2: f64,
+    pub gamma: f64,
+    pub theta_delta_deg: f64,
+    pub beta_delta: f64,
+    /// ρ_o,safe, ρ_o,sen (m), β_αo, k_αo, α_od, v_avoid of Algorithm 4.1.
+    pub rho_safe_m: f64,
+    pub rho_sen_m: f64,
+    pub beta_ao: f64,
+    pub k_ao: f64,
+    pub alpha_od_deg: f64,
+    pub v_avoid_mps: f64,
+    /// The nearest obstacle is looked for (and reported) within this range (m).
+    pub sensing_range_m: f64,
+    /// Laser points within the leader's radius plus this (m) of its position are
+    /// not obstacles while it is tracked.
+    pub mask_margin_m: f64,
+    /// Algorithm 4.2 (our choices, not the thesis's): no detection for this long
+    /// means lost (s); at the goal hold the path's heading for `hold_s`, then rotate
+    /// in place at `search_omega_radps`; `search_timeout_s` after the loss, stand
+    /// still and report `leader_lost`.
+    pub loss_after_s: f64,
+    pub hold_s: f64,
+    pub search_omega_radps: f64,
+    pub search_timeout_s: f64,
+    /// The last seen leader position counts as reached within this (m).
+    pub goal_tolerance_m: f64,
+}
+
+impl Default for LeaderFollowerParams {
+    fn default() -> Self {
+        Self {
+            rho_min_m: 1.0,
+            rho_d_m: 1.5,
+            rho_max_m: 3.0,
+            alpha_min_deg: -35.0,
+            alpha_d_deg: 0.0,
+            alpha_max_deg: 35.0,
+            beta_rho: 10.0,
+            beta_alpha: 1.0,
+            k_rho: 0.007,
+            delta_rho: 0.1,
+            k_alpha: 0.7,
+            delta_alpha: 0.1,
+            v_bar_l_mps: 0.5,
+            v_bar_f_mps: 1.0,
+            omega_bar_f_radps: 2.5,
+            v_follow_mps: 0.3,
+            k1: 1.0,
+            k2: 1.0,
+            gamma: 1.0,
+            theta_delta_deg: 60.0,
+            beta_delta: 1.0,
+            rho_safe_m: 0.5,
+            rho_sen_m: 0.8,
+            beta_ao: 6.0,
+            k_ao: 1.0,
+            alpha_od_deg: 99.0,
+            v_avoid_mps: 0.3,
+            sensing_range_m: 3.0,
+            mask_margin_m: 0.2,
+            loss_after_s: 0.3,
+            hold_s: 1.0,
+            search_omega_radps: 0.5,
+            search_timeout_s: 20.0,
+            goal_tolerance_m: 0.1,
+        }
+    }
+}
+
 /// Parameters that cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
@@ -198,6 +304,69 @@ pub enum ParamsError {
     },
     #[error("strategy = \"path\" needs a [path] table with its waypoints")]
     MissingPath,
+    #[error("{table}.{source}")]
+    InTable {
+        table: &'static str,
+        source: Box<ParamsError>,
+    },
+    #[error("leader_follower: {0}")]
+    LeaderFollower(#[from] leader_follower::LeaderFollowerError),
+}
+
+impl ParamsError {
+    fn in_table(table: &'static str) -> impl FnOnce(ParamsError) -> ParamsError {
+        move |e| ParamsError::InTable {
+            table,
+            source: Box::new(e),
+        }
+    }
+}
+
+/// The (4.11, 4.12) gains, shared by `[path]` and `[leader_follower]` (keys without
+/// the table's name).
+fn check_following(g: &FollowingGains, theta_delta_deg: f64) -> Result<(), ParamsError> {
+    positive("k1", g.k1)?;
+    positive("k2", g.k2)?;
+    positive("gamma", g.gamma)?;
+    positive("beta_delta", g.beta_delta)?;
+    let td = theta_delta_deg;
+    require(
+        td.is_finite() && td > 0.0 && td <= 90.0,
+        "theta_delta_deg",
+        "in (0, 90]",
+        td,
+    )
+}
+
+/// The Algorithm 4.1 gains, shared by `[path]` and `[leader_follower]`.
+fn check_avoidance(
+    a: &AvoidanceGains,
+    alpha_od_deg: f64,
+    sensing_range_m: f64,
+) -> Result<(), ParamsError> {
+    positive("rho_safe_m", a.rho_safe_m)?;
+    require(
+        a.rho_sen_m.is_finite() && a.rho_sen_m > a.rho_safe_m,
+        "rho_sen_m",
+        "finite and > rho_safe_m",
+        a.rho_sen_m,
+    )?;
+    require(
+        sensing_range_m.is_finite() && sensing_range_m >= a.rho_sen_m,
+        "sensing_range_m",
+        "finite and ≥ rho_sen_m",
+        sensing_range_m,
+    )?;
+    positive("beta_ao", a.beta_ao)?;
+    non_negative("k_ao", a.k_ao)?;
+    let od = alpha_od_deg;
+    require(
+        od.is_finite() && od > 0.0 && od <= 180.0,
+        "alpha_od_deg",
+        "in (0, 180]",
+        od,
+    )?;
+    non_negative("v_avoid_mps", a.v_avoid_mps)
 }
 
 /// `Err` unless `ok`, naming the key and the rule.
@@ -247,13 +416,39 @@ impl ControllerParams {
                         table: "path",
                     });
                 }
+                if self.leader_follower.is_some() {
+                    return Err(ParamsError::UnusedTable {
+                        strategy: "flexible",
+                        table: "leader_follower",
+                    });
+                }
                 self.flexible_params().config().map(|_| ())
+            }
+            StrategyKind::LeaderFollower => {
+                for (present, table) in [
+                    (self.flexible.is_some(), "flexible"),
+                    (self.path.is_some(), "path"),
+                ] {
+                    if present {
+                        return Err(ParamsError::UnusedTable {
+                            strategy: "leader_follower",
+                            table,
+                        });
+                    }
+                }
+                self.leader_follower_params().config().map(|_| ())
             }
             StrategyKind::Path => {
                 if self.flexible.is_some() {
                     return Err(ParamsError::UnusedTable {
                         strategy: "path",
                         table: "flexible",
+                    });
+                }
+                if self.leader_follower.is_some() {
+                    return Err(ParamsError::UnusedTable {
+                        strategy: "path",
+                        table: "leader_follower",
                     });
                 }
                 self.path
@@ -263,6 +458,11 @@ impl ControllerParams {
                     .map(|_| ())
             }
         }
+    }
+
+    /// The `[leader_follower]` table, or its defaults (Table 4.1).
+    pub fn leader_follower_params(&self) -> LeaderFollowerParams {
+        self.leader_follower.clone().unwrap_or_default()
     }
 
     /// The `[flexible]` table, or its defaults.
@@ -275,6 +475,7 @@ impl ControllerParams {
     pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
         match (&self.strategy, &self.path) {
             (StrategyKind::Path, Some(p)) => p.warnings(limits),
+            (StrategyKind::LeaderFollower, _) => self.leader_follower_params().warnings(limits),
             _ => Vec::new(),
         }
     }
@@ -369,40 +570,14 @@ impl PathParams {
         let path = self.path()?;
         positive("path.cruise_speed_mps", self.cruise_speed_mps)?;
         positive("path.goal_tolerance_m", self.goal_tolerance_m)?;
-        positive("path.k1", self.k1)?;
-        positive("path.k2", self.k2)?;
-        positive("path.gamma", self.gamma)?;
-        positive("path.beta_delta", self.beta_delta)?;
-        let td = self.theta_delta_deg;
-        require(
-            td.is_finite() && td > 0.0 && td <= 90.0,
-            "path.theta_delta_deg",
-            "in (0, 90]",
-            td,
-        )?;
-        positive("path.rho_safe_m", self.rho_safe_m)?;
-        require(
-            self.rho_sen_m.is_finite() && self.rho_sen_m > self.rho_safe_m,
-            "path.rho_sen_m",
-            "finite and > rho_safe_m",
-            self.rho_sen_m,
-        )?;
-        require(
-            self.sensing_range_m.is_finite() && self.sensing_range_m >= self.rho_sen_m,
-            "path.sensing_range_m",
-            "finite and ≥ rho_sen_m",
+        check_following(&self.following_gains(), self.theta_delta_deg)
+            .map_err(ParamsError::in_table("path"))?;
+        check_avoidance(
+            &self.avoidance_gains(),
+            self.alpha_od_deg,
             self.sensing_range_m,
-        )?;
-        positive("path.beta_ao", self.beta_ao)?;
-        non_negative("path.k_ao", self.k_ao)?;
-        let od = self.alpha_od_deg;
-        require(
-            od.is_finite() && od > 0.0 && od <= 180.0,
-            "path.alpha_od_deg",
-            "in (0, 180]",
-            od,
-        )?;
-        non_negative("path.v_avoid_mps", self.v_avoid_mps)?;
+        )
+        .map_err(ParamsError::in_table("path"))?;
         Ok(PathFollower::new(
             path,
             self.following_gains(),
@@ -440,6 +615,140 @@ impl PathParams {
             out.push(format!(
                 "path.v_avoid_mps = {} exceeds v_max = {} m/s",
                 a.v_avoid_mps, limits.v_max_mps
+            ));
+        }
+        out
+    }
+}
+
+impl LeaderFollowerParams {
+    pub fn following_gains(&self) -> FollowingGains {
+        FollowingGains {
+            v_follow_mps: self.v_follow_mps,
+            k1: self.k1,
+            k2: self.k2,
+            gamma: self.gamma,
+            theta_delta_rad: self.theta_delta_deg.to_radians(),
+            beta_delta: self.beta_delta,
+        }
+    }
+
+    pub fn avoidance_gains(&self) -> AvoidanceGains {
+        AvoidanceGains {
+            rho_safe_m: self.rho_safe_m,
+            rho_sen_m: self.rho_sen_m,
+            beta_ao: self.beta_ao,
+            k_ao: self.k_ao,
+            alpha_od_rad: self.alpha_od_deg.to_radians(),
+            v_avoid_mps: self.v_avoid_mps,
+        }
+    }
+
+    /// The strategy's configuration these parameters describe.
+    pub fn config(&self) -> Result<LeaderFollowerConfig, ParamsError> {
+        const T: &str = "leader_follower";
+        let rho = Barrier::new(
+            "rho_min_m < rho_d_m < rho_max_m, beta_rho",
+            self.beta_rho,
+            self.rho_min_m,
+            self.rho_d_m,
+            self.rho_max_m,
+        )?;
+        require(
+            self.rho_min_m > 0.0,
+            "leader_follower.rho_min_m",
+            "> 0",
+            self.rho_min_m,
+        )?;
+        let alpha = Barrier::new(
+            "alpha_min_deg < alpha_d_deg < alpha_max_deg, beta_alpha",
+            self.beta_alpha,
+            self.alpha_min_deg.to_radians(),
+            self.alpha_d_deg.to_radians(),
+            self.alpha_max_deg.to_radians(),
+        )?;
+        require(
+            self.alpha_min_deg > -90.0 && self.alpha_max_deg < 90.0,
+            "leader_follower.alpha_min_deg/alpha_max_deg",
+            "inside (−90, 90) (the law divides by cos α)",
+            self.alpha_max_deg.max(-self.alpha_min_deg),
+        )?;
+        let named = [
+            ("k_rho", self.k_rho),
+            ("delta_rho", self.delta_rho),
+            ("k_alpha", self.k_alpha),
+            ("delta_alpha", self.delta_alpha),
+            ("v_bar_l_mps", self.v_bar_l_mps),
+            ("v_bar_f_mps", self.v_bar_f_mps),
+            ("omega_bar_f_radps", self.omega_bar_f_radps),
+            ("v_follow_mps", self.v_follow_mps),
+            ("loss_after_s", self.loss_after_s),
+            ("search_timeout_s", self.search_timeout_s),
+            ("goal_tolerance_m", self.goal_tolerance_m),
+        ];
+        for (key, value) in named {
+            positive(key, value).map_err(ParamsError::in_table(T))?;
+        }
+        for (key, value) in [
+            ("hold_s", self.hold_s),
+            ("search_omega_radps", self.search_omega_radps),
+            ("mask_margin_m", self.mask_margin_m),
+        ] {
+            non_negative(key, value).map_err(ParamsError::in_table(T))?;
+        }
+        let following = self.following_gains();
+        check_following(&following, self.theta_delta_deg).map_err(ParamsError::in_table(T))?;
+        let avoidance = self.avoidance_gains();
+        check_avoidance(&avoidance, self.alpha_od_deg, self.sensing_range_m)
+            .map_err(ParamsError::in_table(T))?;
+        Ok(LeaderFollowerConfig {
+            tracking: leader_follower::TrackingGains {
+                rho,
+                alpha,
+                k_rho: self.k_rho,
+                delta_rho: self.delta_rho,
+                k_alpha: self.k_alpha,
+                delta_alpha: self.delta_alpha,
+                v_bar_l_mps: self.v_bar_l_mps,
+                v_bar_f_mps: self.v_bar_f_mps,
+                omega_bar_f_radps: self.omega_bar_f_radps,
+            },
+            following,
+            avoidance,
+            search: SearchConfig {
+                loss_after_s: self.loss_after_s,
+                hold_s: self.hold_s,
+                search_omega_radps: self.search_omega_radps,
+                search_timeout_s: self.search_timeout_s,
+                goal_tolerance_m: self.goal_tolerance_m,
+            },
+        })
+    }
+
+    /// Conditions (4.10), (4.13) and k_αo (ALGORITHMS §4); `None` if the table
+    /// cannot run at all.
+    pub fn conditions(&self) -> Option<ConditionReport> {
+        let c = self.config().ok()?;
+        Some(ConditionReport::evaluate(
+            &c.tracking,
+            &c.following,
+            &c.avoidance,
+        ))
+    }
+
+    /// The conditions that fail, and bounds beyond the robot's limits: warnings.
+    pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
+        let mut out = self.conditions().map(|c| c.warnings()).unwrap_or_default();
+        if self.v_bar_f_mps > limits.v_max_mps.min(-limits.v_min_mps) {
+            out.push(format!(
+                "leader_follower.v_bar_f_mps = {} exceeds the robot's speed limits [{}, {}] m/s",
+                self.v_bar_f_mps, limits.v_min_mps, limits.v_max_mps
+            ));
+        }
+        if self.omega_bar_f_radps > limits.omega_max_radps {
+            out.push(format!(
+                "leader_follower.omega_bar_f_radps = {} exceeds the robot's ω_max = {} rad/s",
+                self.omega_bar_f_radps, limits.omega_max_radps
             ));
         }
         out

@@ -384,6 +384,19 @@ impl ObstacleRegion {
     }
 }
 
+/// B_αo of Algorithm 4.1: β_αo (α_o − α_od)²/α_od² on (0, α_od], β_αo (α_o + α_od)²/α_od²
+/// on [−α_od, 0], 0 outside (largest, β_αo, for an obstacle dead ahead).
+pub fn b_alpha_o(alpha_o: f64, g: &AvoidanceGains) -> f64 {
+    let (b, a) = (g.beta_ao, g.alpha_od_rad);
+    if alpha_o > 0.0 && alpha_o <= a {
+        b * (alpha_o - a).powi(2) / (a * a)
+    } else if alpha_o <= 0.0 && alpha_o >= -a {
+        b * (alpha_o + a).powi(2) / (a * a)
+    } else {
+        0.0
+    }
+}
+
 /// ∇B_αo = dB_αo/dα_o: 2β(α_o − α_od)/α_od² on (0, α_od], 2β(α_o + α_od)/α_od² on
 /// [−α_od, 0], 0 outside. It turns the robot away from the obstacle's side.
 pub fn grad_b_alpha_o(alpha_o: f64, g: &AvoidanceGains) -> f64 {
@@ -682,16 +695,7 @@ mod tests {
     #[test]
     fn grad_b_alpha_o_matches_a_central_difference_and_turns_away() {
         let g = avoidance();
-        let b = |a: f64| {
-            let od = g.alpha_od_rad;
-            if a > 0.0 && a <= od {
-                g.beta_ao * (a - od).powi(2) / (od * od)
-            } else if a <= 0.0 && a >= -od {
-                g.beta_ao * (a + od).powi(2) / (od * od)
-            } else {
-                0.0
-            }
-        };
+        let b = |a: f64| b_alpha_o(a, &g);
         let h = 1e-6;
         for a in [-1.6, -0.9, -0.2, 0.1, 0.7, 1.5, 2.0, -2.5] {
             let fd = (b(a + h) - b(a - h)) / (2.0 * h);

@@ -1,0 +1,29 @@
+//! The chapter 4 conditions of `echelon check`: for every `leader_follower`
+//! controller, (4.10) with k_p = 0.2785 (with the thesis's ξ_α and the corrected
+//! one), the Theorem 4.1 convergence sets, (4.13) and Algorithm 4.1's k_αo bound
+//! (ALGORITHMS §4). Broken conditions are warnings, never errors: the controller
+//! saturates every command (ALGORITHMS §4: warn, do not reject).
+
+use controller::leader_follower::ConditionReport;
+
+use crate::manifest::Manifest;
+
+/// Per `leader_follower` controller process: its name and its conditions.
+pub fn conditions(manifest: &Manifest) -> Vec<(String, ConditionReport)> {
+    manifest
+        .processes
+        .iter()
+        .filter(|p| p.kind == "controller")
+        .filter_map(|p| {
+            let params: controller::ControllerParams =
+                toml::Value::Table(p.params.clone()).try_into().ok()?;
+            if params.strategy != controller::StrategyKind::LeaderFollower {
+                return None;
+            }
+            Some((
+                p.name.clone(),
+                params.leader_follower_params().conditions()?,
+            ))
+        })
+        .collect()
+}

@@ -1,0 +1,216 @@
+//! Table 4.1 as users run it: `echelon launch launch/sim/leader_follower.toml`,
+//! the snake formation leader → f1 → f2 through the chapter 4 maze on the real
+//! multi-process stack in lockstep, recorded, and asserted on the recording
+//! against what the thesis reports (ALGORITHMS §6, chapter 4).
+
+use controller::leader_follower::ConditionReport;
+use interfaces::geometry::Pose2;
+
+use crate::scenario::run_recorded;
+use crate::support;
+
+/// The followers, their leaders, and their camera outages (Table 4.1), s.
+const FOLLOWERS: [(&str, &str, [(f64, f64); 2]); 2] = [
+    ("f1", "leader", [(30.0, 32.0), (120.0, 122.0)]),
+    ("f2", "f1", [(50.0, 52.0), (100.0, 103.0)]),
+];
+
+/// "Free space" for the convergence sets: every robot of the pair this far from
+/// every obstacle, and the leader's heading steady (not in a corner of its path).
+const FREE_CLEARANCE_M: f64 = 1.2;
+
+/// True (ρ, α) of follower `f` to its leader `l` (4.2), from the ground truth.
+fn rho_alpha(f: &Pose2, l: &Pose2) -> (f64, f64) {
+    let rel = f.between(l);
+    (rel.x.hypot(rel.y), rel.y.atan2(rel.x))
+}
+
+#[test]
+fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
+    let dir = std::env::temp_dir().join(format!("echelon-table41-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("leader_follower.mcap");
+    let started = std::time::Instant::now();
+    run_recorded("launch/sim/leader_follower.toml", "table41", &path);
+    eprintln!(
+        "table 4.1: 160 s ran in {:.1} s wall",
+        started.elapsed().as_secs_f64()
+    );
+
+    let recording = echelon::report::read(&path).unwrap();
+    assert!(!recording.truncated, "the recording was not finished");
+    let report = echelon::report::analyse(&recording);
+    assert!(
+        (report.duration_s - 160.0).abs() < 0.1,
+        "ran {} s",
+        report.duration_s
+    );
+    let manifest = recording.manifest.as_ref().unwrap();
+    let names: Vec<&str> = manifest.robots.keys().map(String::as_str).collect();
+    let index = |n: &str| names.iter().position(|x| *x == n).unwrap();
+    let scene =
+        sim::scene::Scene::new(&sim::world::load_world(manifest.world.as_ref().unwrap()).unwrap());
+
+    // The Theorem 4.1 sets of the manifest's own parameters (the formula).
+    let process = |robot: &str| {
+        manifest
+            .processes
+            .iter()
+            .find(|p| p.kind == "controller" && p.robot.as_deref() == Some(robot))
+            .unwrap()
+    };
+    for (name, leader, outages) in FOLLOWERS {
+        let params: controller::ControllerParams = toml::Value::Table(process(name).params.clone())
+            .try_into()
+            .unwrap();
+        let lp = params.leader_follower_params();
+        let c = lp.config().unwrap();
+        let sets = ConditionReport::evaluate(&c.tracking, &c.following, &c.avoidance);
+        let (rho_set, alpha_set) = (sets.rho_set, sets.alpha_set);
+
+        // Safety: ρ_o,safe from every obstacle; the command inside v̄_f, ω̄_f.
+        let r = &report.robots[name];
+        assert_eq!(r.collisions, 0, "{name} collided");
+        let obstacle = r.min_obstacle_distance_m.unwrap();
+        assert!(
+            obstacle >= lp.rho_safe_m,
+            "{name} came {obstacle:.3} m from an obstacle"
+        );
+        let (v, w) = (r.max_abs_v.unwrap(), r.max_abs_omega.unwrap());
+        assert!(v <= lp.v_bar_f_mps + 1e-9, "{name}: |v| up to {v}");
+        assert!(w <= lp.omega_bar_f_radps + 1e-9, "{name}: |ω| up to {w}");
+
+        // (t, ρ, α, free) from the truth.
+        let (fi, li) = (index(name), index(leader));
+        let samples: Vec<(f64, f64, f64, bool)> = recording
+            .truths
+            .iter()
+            .filter_map(|t| {
+                let (f, l) = (t.robot(fi)?.pose, t.robot(li)?.pose);
+                let (rho, alpha) = rho_alpha(&f, &l);
+                let clear = |p: &Pose2| {
+                    scene
+                        .clearance([p.x, p.y])
+                        .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+                };
+                let s = (t.header.stamp_ns - recording.truths[0].header.stamp_ns) as f64 * 1e-9;
+                Some((s, rho, alpha, clear(&f) && clear(&l)))
+            })
+            .collect();
+        let inside = |&(_, rho, alpha, _): &(f64, f64, f64, bool)| {
+            rho > rho_set.0 && rho < rho_set.1 && alpha > alpha_set.0 && alpha < alpha_set.1
+        };
+        // ρ and α enter the Theorem 4.1 sets in free space: first from the start,
+        // then again after each outage.
+        let enters = |from: f64| {
+            samples
+                .iter()
+                .find(|s| s.0 >= from && s.3 && inside(s))
+                .map(|s| s.0)
+        };
+        let first = enters(0.0).unwrap_or(f64::INFINITY);
+        eprintln!(
+            "{name}: sets ρ ({:.3}, {:.3}) m, α ±{:.2}°; entered at {first:.1} s; min obstacle {obstacle:.3} m, max |v| {v:.3}, |ω| {w:.3}",
+            rho_set.0,
+            rho_set.1,
+            alpha_set.1.to_degrees()
+        );
+        assert!(
+            first < 30.0,
+            "{name}: ρ, α never entered the Theorem 4.1 sets before the first outage"
+        );
+        let free: Vec<_> = samples.iter().filter(|s| s.3 && s.0 > first).collect();
+        let share = free.iter().filter(|s| inside(s)).count() as f64 / free.len() as f64;
+        eprintln!(
+            "{name}: {:.0} % of free-space samples inside the sets",
+            100.0 * share
+        );
+
+        // Each outage: lost, re-detected after it, converged again.
+        let detections = &recording.detections[name];
+        let t0 = recording.truths[0].header.stamp_ns;
+        let time = |ns: u64| ns.saturating_sub(t0) as f64 * 1e-9;
+        for (from, to) in outages {
+            assert!(
+                detections
+                    .iter()
+                    .filter(|d| (from..to).contains(&time(d.header.stamp_ns)))
+                    .all(|d| !d.has_position()),
+                "{name} saw its leader during the outage {from}-{to} s"
+            );
+            let back = detections
+                .iter()
+                .find(|d| time(d.header.stamp_ns) >= to && d.has_position())
+                .map(|d| time(d.header.stamp_ns))
+                .unwrap_or(f64::INFINITY);
+            let again = enters(back).unwrap_or(f64::INFINITY);
+            eprintln!(
+                "{name}: outage {from}-{to} s: re-detected at {back:.2} s (+{:.2} s), in the sets again at {again:.1} s (+{:.1} s)",
+                back - to,
+                again - back
+            );
+            assert!(
+                back - to < 1.0,
+                "{name}: not re-detected within 1 s of the outage's end ({back} s)"
+            );
+            assert!(
+                again - back < 25.0,
+                "{name}: not converged again after the outage {from}-{to} s"
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn check_reports_4_10_with_both_xi_alpha_and_warns_for_table_4_1() {
+    let manifest = support::repo().join("launch/sim/leader_follower.toml");
+    let out = std::process::Command::new(support::echelon())
+        .arg("check")
+        .arg(&manifest)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    for process in ["f1-controller", "f2-controller"] {
+        assert!(stdout.contains(&format!("{process}: k_α")), "{stdout}");
+    }
+    assert!(
+        stdout.contains("(as printed)") && stdout.contains("(corrected)"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("ξ_α printed = -0.5736, corrected = 0.5736"),
+        "{stdout}"
+    );
+    assert!(stderr.contains("passes only the printed"), "{stderr}");
+    assert!(stderr.contains("k_αo"), "{stderr}");
+    // Table 4.2's gains pass both forms: no (4.10) warning.
+    let t42 = [
+        "v_bar_l_mps=0.3",
+        "v_bar_f_mps=0.7",
+        "omega_bar_f_radps=2.0",
+        "k_rho=0.0068",
+        "delta_rho=0.35",
+        "k_alpha=0.39",
+        "rho_sen_m=0.9",
+        "beta_ao=1.0",
+        "alpha_od_deg=120.0",
+        "theta_delta_deg=90.0",
+    ];
+    let mut command = std::process::Command::new(support::echelon());
+    command.arg("check").arg(&manifest);
+    for set in t42 {
+        command.arg("--set").arg(format!(
+            "process.f1-controller.params.leader_follower.{set}"
+        ));
+    }
+    let out = command.output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(!stderr.contains("f1-controller"), "{stderr}");
+    assert!(stderr.contains("f2-controller: (4.10)"), "{stderr}");
+}
