@@ -115,6 +115,8 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
             rho_set.1,
             alpha_set.1.to_degrees()
         );
+        // The start is outside them (an error to converge from, as in Table 4.1).
+        assert!(!inside(&samples[0]), "{name} starts inside the sets");
         assert!(
             first < 30.0,
             "{name}: ρ, α never entered the Theorem 4.1 sets before the first outage"
@@ -124,6 +126,11 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
         eprintln!(
             "{name}: {:.0} % of free-space samples inside the sets",
             100.0 * share
+        );
+        // And they stay there in free space, outages and their recoveries aside.
+        assert!(
+            share >= 0.8,
+            "{name}: only {share:.2} of free-space samples in the sets"
         );
 
         // Each outage: lost, re-detected after it, converged again.
@@ -144,8 +151,14 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
                 .map(|d| time(d.header.stamp_ns))
                 .unwrap_or(f64::INFINITY);
             let again = enters(back).unwrap_or(f64::INFINITY);
+            // How far the outage took ρ from ρ_d.
+            let worst = samples
+                .iter()
+                .filter(|s| (from..back).contains(&s.0))
+                .map(|s| s.1 - lp.rho_d_m)
+                .fold(0.0, f64::max);
             eprintln!(
-                "{name}: outage {from}-{to} s: re-detected at {back:.2} s (+{:.2} s), in the sets again at {again:.1} s (+{:.1} s)",
+                "{name}: outage {from}-{to} s: ρ − ρ_d up to {worst:.3} m; re-detected at {back:.2} s (+{:.2} s), in the sets again at {again:.1} s (+{:.1} s)",
                 back - to,
                 again - back
             );

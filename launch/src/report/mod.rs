@@ -1,5 +1,7 @@
 //! `echelon report RUN.mcap`: the numbers of ALGORITHMS §6 from a recording —
-//! formation error against the leader's *true* past path, distances to
+//! formation error against the leader's *true* past path (chapter 5), or of the
+//! leader's true position in the follower's frame against ρ_d, α_d (chapter 4
+//! `leader_follower`), distances to
 //! obstacles and robots, input bounds, leader losses, estimator error — as a
 //! table or JSON, and the thesis's figures as SVG.
 //!
@@ -280,6 +282,7 @@ pub fn analyse(rec: &Recording) -> Report {
             }
         });
     let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
+    let polar = rec.manifest.as_ref().map(polar_targets).unwrap_or_default();
     let leaders = leaders_of(rec.manifest.as_ref());
 
     let mut robots = BTreeMap::new();
@@ -344,8 +347,11 @@ pub fn analyse(rec: &Recording) -> Report {
                     Some((errors.iter().sum::<f64>() / errors.len() as f64).sqrt());
             }
         }
-        if let (Some(slot), Some(li)) = (slots.get(name), leader_index) {
-            formation(&mut r, rec, scene.as_ref(), i, li, *slot, &time);
+        let targets = (&slots, &polar);
+        if let Some(samples) = leader_index
+            .and_then(|li| error_samples(rec, scene.as_ref(), i, li, name, targets, &time))
+        {
+            formation(&mut r, &samples);
         } else if leaders.contains_key(name) {
             missing.push(format!(
                 "{name}: no `reference` process with slot_along_m/slot_left_m: no formation error"
@@ -422,16 +428,70 @@ fn leaders_of(manifest: Option<&Manifest>) -> BTreeMap<String, String> {
         .unwrap_or_default()
 }
 
-fn formation(
-    r: &mut RobotReport,
+/// (ρ_d, α_d) of every follower run by a chapter 4 `leader_follower` controller.
+fn polar_targets(manifest: &Manifest) -> BTreeMap<String, (f64, f64)> {
+    manifest
+        .processes
+        .iter()
+        .filter(|p| p.kind == "controller")
+        .filter_map(|p| {
+            let params: controller::ControllerParams =
+                toml::Value::Table(p.params.clone()).try_into().ok()?;
+            let lp = params.leader_follower_params();
+            let chapter4 = params.strategy == controller::StrategyKind::LeaderFollower;
+            chapter4.then(|| Some((p.robot.clone()?, (lp.rho_d_m, lp.alpha_d_deg.to_radians()))))?
+        })
+        .collect()
+}
+
+/// Chapter 4's formation error of follower `i`, per truth sample: the distance
+/// of its leader's true position in its frame from where (4.7, 4.8) want it,
+/// ρ_d (cos α_d, sin α_d); free space by clearance, as in [`formation_samples`].
+pub fn polar_samples(
     rec: &Recording,
     scene: Option<&sim::scene::Scene>,
     i: usize,
     leader: usize,
-    slot: Slot,
+    (rho_d, alpha_d): (f64, f64),
     time: &dyn Fn(u64) -> f64,
-) {
-    let samples = formation_samples(rec, scene, i, leader, slot, time);
+) -> Vec<(f64, f64, bool)> {
+    let clear = |p: Pose2| {
+        scene.is_none_or(|s| {
+            s.clearance([p.x, p.y])
+                .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+        })
+    };
+    rec.truths
+        .iter()
+        .filter_map(|t| {
+            let (me, lead) = (t.robot(i)?.pose, t.robot(leader)?.pose);
+            let rel = me.between(&lead);
+            let e = (rel.x - rho_d * alpha_d.cos()).hypot(rel.y - rho_d * alpha_d.sin());
+            Some((time(t.header.stamp_ns), e, clear(me) && clear(lead)))
+        })
+        .collect()
+}
+
+/// Follower `i`'s formation error samples (time, error, free): against its slot
+/// (chapter 5) or its (ρ_d, α_d) (chapter 4); `None` if it has neither.
+fn error_samples(
+    rec: &Recording,
+    scene: Option<&sim::scene::Scene>,
+    i: usize,
+    leader: usize,
+    name: &str,
+    (slots, polar): (&BTreeMap<String, Slot>, &BTreeMap<String, (f64, f64)>),
+    time: &dyn Fn(u64) -> f64,
+) -> Option<Vec<(f64, f64, bool)>> {
+    match (slots.get(name), polar.get(name)) {
+        (Some(slot), _) => Some(formation_samples(rec, scene, i, leader, *slot, time)),
+        (None, Some(target)) => Some(polar_samples(rec, scene, i, leader, *target, time)),
+        (None, None) => None,
+    }
+}
+
+/// The formation-error figures of one follower from its (time, error, free) samples.
+fn formation(r: &mut RobotReport, samples: &[(f64, f64, bool)]) {
     let all: Vec<(f64, f64)> = samples.iter().map(|&(t, e, _)| (t, e)).collect();
     let free: Vec<(f64, f64)> = samples
         .iter()
@@ -620,22 +680,21 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
     )?;
     // Formation error.
     let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
+    let polar = rec.manifest.as_ref().map(polar_targets).unwrap_or_default();
     let leaders = leaders_of(rec.manifest.as_ref());
     let scene = world.as_ref().map(sim::scene::Scene::new);
     let mut errors = Vec::new();
     for (i, name) in names.iter().enumerate() {
-        let (Some(slot), Some(li)) = (
-            slots.get(*name),
-            leaders
-                .get(*name)
-                .and_then(|l| names.iter().position(|n| *n == l)),
-        ) else {
+        let Some(samples) = leaders
+            .get(*name)
+            .and_then(|l| names.iter().position(|n| *n == l))
+            .and_then(|li| {
+                error_samples(rec, scene.as_ref(), i, li, name, (&slots, &polar), &time)
+            })
+        else {
             continue;
         };
-        let points = formation_samples(rec, scene.as_ref(), i, li, *slot, &time)
-            .into_iter()
-            .map(|(t, e, _)| (t, e))
-            .collect();
+        let points = samples.into_iter().map(|(t, e, _)| (t, e)).collect();
         errors.push(Series {
             name: (*name).clone(),
             points,
@@ -644,7 +703,7 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
     write(
         "formation_error.svg",
         svg::line_plot(
-            "formation error (to the slot on the leader's true path)",
+            "formation error (to the slot on the leader's true path, or to rho_d, alpha_d)",
             "t (s)",
             "error (m)",
             &errors,
