@@ -6,11 +6,14 @@
 use controller::leader_follower::ConditionReport;
 use interfaces::geometry::Pose2;
 
-use crate::scenario::run_recorded;
+use crate::scenario::{read_finished, run_recorded};
 use crate::support;
 
-/// The followers, their leaders, and their camera outages (Table 4.1), s.
-const FOLLOWERS: [(&str, &str, [(f64, f64); 2]); 2] = [
+/// Two camera outages [from, to) (s).
+type Outages = [(f64, f64); 2];
+
+/// The followers, their leaders, and their camera outages (Table 4.1).
+const FOLLOWERS: [(&str, &str, Outages); 2] = [
     ("f1", "leader", [(30.0, 32.0), (120.0, 122.0)]),
     ("f2", "f1", [(50.0, 52.0), (100.0, 103.0)]),
 ];
@@ -37,14 +40,7 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
         started.elapsed().as_secs_f64()
     );
 
-    let recording = echelon::report::read(&path).unwrap();
-    assert!(!recording.truncated, "the recording was not finished");
-    let report = echelon::report::analyse(&recording);
-    assert!(
-        (report.duration_s - 160.0).abs() < 0.1,
-        "ran {} s",
-        report.duration_s
-    );
+    let (recording, report) = read_finished(&path, 160.0);
     let manifest = recording.manifest.as_ref().unwrap();
     let names: Vec<&str> = manifest.robots.keys().map(String::as_str).collect();
     let index = |n: &str| names.iter().position(|x| *x == n).unwrap();

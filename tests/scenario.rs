@@ -13,6 +13,22 @@ fn run(path: &std::path::Path) -> Vec<String> {
     run_recorded("launch/sim/flexible.toml", "table51", path)
 }
 
+/// The recording at `path` and its report, asserted finished and `duration_s` long.
+pub fn read_finished(
+    path: &std::path::Path,
+    duration_s: f64,
+) -> (echelon::report::Recording, echelon::report::Report) {
+    let recording = echelon::report::read(path).unwrap();
+    assert!(!recording.truncated, "the recording was not finished");
+    let report = echelon::report::analyse(&recording);
+    assert!(
+        (report.duration_s - duration_s).abs() < 0.1,
+        "ran {} s",
+        report.duration_s
+    );
+    (recording, report)
+}
+
 /// Runs the shipped manifest `rel` (from the repository root) as a user would,
 /// recording to `path`; returns the launcher's log.
 pub fn run_recorded(rel: &str, tag: &str, path: &std::path::Path) -> Vec<String> {
@@ -35,14 +51,7 @@ fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
     run(&path);
     let first = std::fs::read(&path).unwrap();
 
-    let recording = echelon::report::read(&path).unwrap();
-    assert!(!recording.truncated, "the recording was not finished");
-    let report = echelon::report::analyse(&recording);
-    assert!(
-        (report.duration_s - 160.0).abs() < 0.1,
-        "ran {} s",
-        report.duration_s
-    );
+    let (_, report) = read_finished(&path, 160.0);
     let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
     for (name, r) in &report.robots {
         assert_eq!(r.collisions, 0, "{name} collided");

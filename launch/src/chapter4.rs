@@ -6,10 +6,13 @@
 
 use controller::leader_follower::ConditionReport;
 
-use crate::manifest::Manifest;
+use controller::LeaderFollowerParams;
 
-/// Per `leader_follower` controller process: its name and its conditions.
-pub fn conditions(manifest: &Manifest) -> Vec<(String, ConditionReport)> {
+use crate::manifest::{Manifest, Process};
+
+/// Every `leader_follower` controller process of `manifest` with its robot and
+/// its `[leader_follower]` table (defaults filled in).
+pub fn controllers(manifest: &Manifest) -> Vec<(&Process, LeaderFollowerParams)> {
     manifest
         .processes
         .iter()
@@ -17,13 +20,16 @@ pub fn conditions(manifest: &Manifest) -> Vec<(String, ConditionReport)> {
         .filter_map(|p| {
             let params: controller::ControllerParams =
                 toml::Value::Table(p.params.clone()).try_into().ok()?;
-            if params.strategy != controller::StrategyKind::LeaderFollower {
-                return None;
-            }
-            Some((
-                p.name.clone(),
-                params.leader_follower_params().conditions()?,
-            ))
+            (params.strategy == controller::StrategyKind::LeaderFollower)
+                .then(|| (p, params.leader_follower_params()))
         })
+        .collect()
+}
+
+/// Per `leader_follower` controller process: its name and its conditions.
+pub fn conditions(manifest: &Manifest) -> Vec<(String, ConditionReport)> {
+    controllers(manifest)
+        .into_iter()
+        .filter_map(|(p, lp)| Some((p.name.clone(), lp.conditions()?)))
         .collect()
 }

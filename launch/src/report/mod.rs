@@ -428,19 +428,14 @@ fn leaders_of(manifest: Option<&Manifest>) -> BTreeMap<String, String> {
         .unwrap_or_default()
 }
 
+/// (ρ_d, α_d) per follower robot.
+type PolarTargets = BTreeMap<String, (f64, f64)>;
+
 /// (ρ_d, α_d) of every follower run by a chapter 4 `leader_follower` controller.
-fn polar_targets(manifest: &Manifest) -> BTreeMap<String, (f64, f64)> {
-    manifest
-        .processes
-        .iter()
-        .filter(|p| p.kind == "controller")
-        .filter_map(|p| {
-            let params: controller::ControllerParams =
-                toml::Value::Table(p.params.clone()).try_into().ok()?;
-            let lp = params.leader_follower_params();
-            let chapter4 = params.strategy == controller::StrategyKind::LeaderFollower;
-            chapter4.then(|| Some((p.robot.clone()?, (lp.rho_d_m, lp.alpha_d_deg.to_radians()))))?
-        })
+fn polar_targets(manifest: &Manifest) -> PolarTargets {
+    crate::chapter4::controllers(manifest)
+        .into_iter()
+        .filter_map(|(p, lp)| Some((p.robot.clone()?, (lp.rho_d_m, lp.alpha_d_deg.to_radians()))))
         .collect()
 }
 
@@ -480,7 +475,7 @@ fn error_samples(
     i: usize,
     leader: usize,
     name: &str,
-    (slots, polar): (&BTreeMap<String, Slot>, &BTreeMap<String, (f64, f64)>),
+    (slots, polar): (&BTreeMap<String, Slot>, &PolarTargets),
     time: &dyn Fn(u64) -> f64,
 ) -> Option<Vec<(f64, f64, bool)>> {
     match (slots.get(name), polar.get(name)) {

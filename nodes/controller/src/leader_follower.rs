@@ -859,14 +859,17 @@ mod tests {
         assert!((alpha.1.to_degrees() - 2.1).abs() < 0.05, "{alpha:?}");
     }
 
-    /// The leader drives at `v_l` (ω_l); the follower sees it exactly.
+    fn vel(v_mps: f64, omega_radps: f64) -> BodyVelocity {
+        BodyVelocity { v_mps, omega_radps }
+    }
+
+    /// The leader drives at `leader_velocity`; the follower sees it exactly.
     fn chase(
         lf: &mut LeaderFollower,
         leader: &mut Pose2,
         follower: &mut Pose2,
         seconds: f64,
-        v_l: f64,
-        omega_l: f64,
+        leader_velocity: BodyVelocity,
         visible: impl Fn(f64) -> bool,
         t0: f64,
     ) -> Vec<(f64, Step, Pose2, Pose2)> {
@@ -883,14 +886,7 @@ mod tests {
                 dt_s: TS,
             });
             *follower = unicycle_step(follower, step.velocity, TS);
-            *leader = unicycle_step(
-                leader,
-                BodyVelocity {
-                    v_mps: v_l,
-                    omega_radps: omega_l,
-                },
-                TS,
-            );
+            *leader = unicycle_step(leader, leader_velocity, TS);
             out.push((t, step, *leader, *follower));
         }
         out
@@ -901,7 +897,15 @@ mod tests {
         let c = table_4_1();
         let mut lf = LeaderFollower::new(c);
         let (mut l, mut f) = (Pose2::new(2.5, 0.6, 0.0), Pose2::IDENTITY);
-        let run = chase(&mut lf, &mut l, &mut f, 60.0, 0.45, 0.02, |_| true, 0.0);
+        let run = chase(
+            &mut lf,
+            &mut l,
+            &mut f,
+            60.0,
+            vel(0.45, 0.02),
+            |_| true,
+            0.0,
+        );
         let rho_set = c
             .tracking
             .rho
@@ -931,11 +935,11 @@ mod tests {
         assert_eq!(lf.phase(), Phase::Waiting);
         let (mut l, mut f) = (Pose2::new(1.5, 0.0, 0.0), Pose2::IDENTITY);
         // Seen for 2 s, standing still: tracking.
-        let run = chase(&mut lf, &mut l, &mut f, 2.0, 0.0, 0.0, |_| true, 0.0);
+        let run = chase(&mut lf, &mut l, &mut f, 2.0, vel(0.0, 0.0), |_| true, 0.0);
         assert_eq!(run.last().unwrap().1.phase, Phase::Tracking);
         let last_seen = l;
         // The leader drives off out of sight (blind camera from t = 2 s).
-        let run = chase(&mut lf, &mut l, &mut f, 40.0, 0.5, 0.0, |_| false, 2.0);
+        let run = chase(&mut lf, &mut l, &mut f, 40.0, vel(0.5, 0.0), |_| false, 2.0);
         let phase_at = |t: f64| run.iter().find(|(s, ..)| *s >= t).unwrap().1.phase;
         // Within loss_after_s it keeps tracking the carried position; then it returns.
         assert_eq!(phase_at(2.1), Phase::Tracking);
@@ -965,7 +969,7 @@ mod tests {
                 .all(|(_, s, ..)| s.phase == Phase::Lost)
         );
         // Re-detection resumes tracking, from any state.
-        let run = chase(&mut lf, &mut l, &mut f, 0.1, 0.0, 0.0, |_| true, 42.0);
+        let run = chase(&mut lf, &mut l, &mut f, 0.1, vel(0.0, 0.0), |_| true, 42.0);
         assert_eq!(run[0].1.phase, Phase::Tracking);
     }
 
@@ -973,14 +977,13 @@ mod tests {
     fn re_detection_while_returning_resumes_tracking() {
         let mut lf = LeaderFollower::new(table_4_1());
         let (mut l, mut f) = (Pose2::new(1.5, 0.0, 0.0), Pose2::IDENTITY);
-        chase(&mut lf, &mut l, &mut f, 1.0, 0.3, 0.0, |_| true, 0.0);
+        chase(&mut lf, &mut l, &mut f, 1.0, vel(0.3, 0.0), |_| true, 0.0);
         let run = chase(
             &mut lf,
             &mut l,
             &mut f,
             4.0,
-            0.3,
-            0.0,
+            vel(0.3, 0.0),
             |t| !(1.0..3.0).contains(&t),
             1.0,
         );
@@ -993,7 +996,7 @@ mod tests {
     fn never_seen_waits_then_searches_in_place() {
         let mut lf = LeaderFollower::new(table_4_1());
         let (mut l, mut f) = (Pose2::new(-5.0, 0.0, 0.0), Pose2::IDENTITY);
-        let run = chase(&mut lf, &mut l, &mut f, 1.0, 0.0, 0.0, |_| false, 0.0);
+        let run = chase(&mut lf, &mut l, &mut f, 1.0, vel(0.0, 0.0), |_| false, 0.0);
         assert_eq!(run[0].1.phase, Phase::Waiting);
         assert_eq!(run[0].1.velocity, BodyVelocity::default());
         let last = run.last().unwrap().1;

@@ -24,7 +24,7 @@ use std::time::Duration;
 
 use interfaces::msg::{
     BaseCommand, BaseState, ControlStatus, Header, LaserScan, LeaderDetection, LocalisationPose,
-    Message, RelativePoseEstimate, StopReason, Strategy,
+    Message, RelativePoseEstimate, StopReason, Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, VelocityLimits};
 use interfaces::runtime::{
@@ -340,6 +340,40 @@ fn run_flexible(
     Ok(exit)
 }
 
+/// Runs `on_tick` for every `sim/clock` tick (its time observed first) until a
+/// signal or shutdown; in real time a silent clock stops the robot at each
+/// deadline, and a last stop is sent on the way out (the `path` and
+/// `leader_follower` strategies).
+fn on_clock_ticks(
+    rt: &Runtime,
+    clock: &Subscription<Tick>,
+    timeout: Duration,
+    out: &mut Outputs,
+    mut on_tick: impl FnMut(&mut Outputs, Tick) -> Result<(), RuntimeError>,
+) -> Result<LoopExit, ControllerError> {
+    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
+    let exit = rt
+        .run_loop(spec, |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    if let Some(tick) = clock.latest()? {
+                        rt.clock().observe(tick.header.stamp_ns);
+                        on_tick(out, tick)?;
+                    }
+                }
+                Wake::DeadlineMissed(_) => {
+                    let now = rt.now_ns();
+                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                }
+                Wake::Interval => {}
+            }
+            Ok::<_, RuntimeError>(Flow::Continue)
+        })
+        .map_err(loop_error)?;
+    final_stop(rt, out);
+    Ok(exit)
+}
+
 /// Ts for a virtual target: the tick's period, else the stamp step.
 fn tick_dt_s(period_ns: u64, t_ns: u64, last_tick_ns: Option<u64>) -> f64 {
     match (period_ns, last_tick_ns) {
@@ -393,92 +427,73 @@ fn run_leader_follower(
     );
 
     let lockstep = rt.mode() == Mode::Lockstep;
-    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
-    let exit = rt
-        .run_loop(spec, |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    let Some(tick) = clock.latest()? else {
-                        return Ok(Flow::Continue);
-                    };
-                    let t = tick.header.stamp_ns;
-                    rt.clock().observe(t);
-                    let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
-                    last_tick_ns = Some(t);
-                    let b = base_in.sample(&base, t, lockstep)?.copied();
-                    // Not waited for: a camera frame is not due every tick, and the
-                    // simulator publishes it before the tick in lockstep.
-                    let d = detection_in.sample(&detection, t, false)?.copied();
-                    let mut status = out.status(t);
-                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-                        && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns);
-                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
-                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-                    let (Some(b), Some(scan_now), true) = (b, scan_now, inputs_fresh && scan_fresh)
-                    else {
-                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
-                        return Ok(Flow::Continue);
-                    };
-                    if !b.odom.is_finite() {
-                        out.stop(t, StopReason::NonFinite, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    if b.estop() {
-                        out.stop(t, StopReason::EmergencyStop, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    // A new detection of the leader, fresh, with range and bearing.
-                    let seen = d.and_then(|d| {
-                        let stamp = d.header.stamp_ns;
-                        let new = used_detection_ns.is_none_or(|u| stamp > u);
-                        if !(new && fresh(t, Some(stamp), timeout_ns)) {
-                            return None;
-                        }
-                        used_detection_ns = Some(stamp);
-                        Some((d.range_m()?, d.bearing_rad()?))
-                    });
-                    // The leader's laser points are not obstacles while it is tracked
-                    // (where it was last seen, carried by odometry).
-                    let leader = follower.leader_body(&b.odom);
-                    let mask = [leader_follower_mask(leader, mask_radius)];
-                    let masks = if leader.is_some() { &mask[..] } else { &[] };
-                    let obstacle = nearest_point(scan_now, &mount, lp.sensing_range_m, masks);
-                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
-                    let step = follower.step(&leader_follower::Input {
-                        t_ns: t,
-                        odom: b.odom,
-                        detection: seen,
-                        obstacle: obstacle.as_ref(),
-                        dt_s,
-                    });
-                    if step.phase != phase {
-                        tracing::info!(
-                            "{robot}: {:?} -> {:?} (t = {:.3} s)",
-                            phase,
-                            step.phase,
-                            t as f64 * 1e-9
-                        );
-                        phase = step.phase;
-                    }
-                    if step.phase == Phase::Lost {
-                        out.stop(t, StopReason::LeaderLost, status)?;
-                    } else if !finite(step.velocity) {
-                        out.stop(t, StopReason::NonFinite, status)?;
-                    } else {
-                        out.send(t, step.velocity, status)?;
-                    }
-                }
-                Wake::DeadlineMissed(_) => {
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
-                }
-                Wake::Interval => {}
+    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick| {
+        let t = tick.header.stamp_ns;
+        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
+        last_tick_ns = Some(t);
+        let b = base_in.sample(&base, t, lockstep)?.copied();
+        // Not waited for: a camera frame is not due every tick, and the
+        // simulator publishes it before the tick in lockstep.
+        let d = detection_in.sample(&detection, t, false)?.copied();
+        let mut status = out.status(t);
+        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+            && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns);
+        let scan_now = scan_in.sample(&scan, t, lockstep)?;
+        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+        let (Some(b), Some(scan_now), true) = (b, scan_now, inputs_fresh && scan_fresh) else {
+            out.stop(t, StopReason::InputDeadlineMissed, status)?;
+            return Ok(());
+        };
+        if !b.odom.is_finite() {
+            out.stop(t, StopReason::NonFinite, status)?;
+            return Ok(());
+        }
+        if b.estop() {
+            out.stop(t, StopReason::EmergencyStop, status)?;
+            return Ok(());
+        }
+        // A new detection of the leader, fresh, with range and bearing.
+        let seen = d.and_then(|d| {
+            let stamp = d.header.stamp_ns;
+            let new = used_detection_ns.is_none_or(|u| stamp > u);
+            if !(new && fresh(t, Some(stamp), timeout_ns)) {
+                return None;
             }
-            Ok::<_, RuntimeError>(Flow::Continue)
-        })
-        .map_err(loop_error)?;
-    final_stop(rt, &mut out);
-    Ok(exit)
+            used_detection_ns = Some(stamp);
+            Some((d.range_m()?, d.bearing_rad()?))
+        });
+        // The leader's laser points are not obstacles while it is tracked
+        // (where it was last seen, carried by odometry).
+        let leader = follower.leader_body(&b.odom);
+        let mask = [leader_follower_mask(leader, mask_radius)];
+        let masks = if leader.is_some() { &mask[..] } else { &[] };
+        let obstacle = nearest_point(scan_now, &mount, lp.sensing_range_m, masks);
+        status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+        let step = follower.step(&leader_follower::Input {
+            t_ns: t,
+            odom: b.odom,
+            detection: seen,
+            obstacle: obstacle.as_ref(),
+            dt_s,
+        });
+        if step.phase != phase {
+            tracing::info!(
+                "{robot}: {:?} -> {:?} (t = {:.3} s)",
+                phase,
+                step.phase,
+                t as f64 * 1e-9
+            );
+            phase = step.phase;
+        }
+        if step.phase == Phase::Lost {
+            out.stop(t, StopReason::LeaderLost, status)?;
+        } else if !finite(step.velocity) {
+            out.stop(t, StopReason::NonFinite, status)?;
+        } else {
+            out.send(t, step.velocity, status)?;
+        }
+        Ok(())
+    })
 }
 
 /// The disc around the tracked leader whose laser points are not obstacles.
@@ -518,54 +533,35 @@ fn run_path(
     );
 
     let lockstep = rt.mode() == Mode::Lockstep;
-    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
-    let exit = rt
-        .run_loop(spec, |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    let Some(tick) = clock.latest()? else {
-                        return Ok(Flow::Continue);
-                    };
-                    let t = tick.header.stamp_ns;
-                    rt.clock().observe(t);
-                    let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
-                    last_tick_ns = Some(t);
-                    let p = pose_in.sample(&pose, t, lockstep)?.copied();
-                    let mut status = out.status(t);
-                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-                        && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns);
-                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
-                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-                    let (Some(p), Some(scan_now), true) = (p, scan_now, inputs_fresh && scan_fresh)
-                    else {
-                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
-                        return Ok(Flow::Continue);
-                    };
-                    let obstacle = nearest_point(scan_now, &mount, pp.sensing_range_m, &[]);
-                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
-                    if !p.pose.is_finite() {
-                        out.stop(t, StopReason::NonFinite, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    let step = follower.step(&p.pose, obstacle.as_ref(), dt_s, omega_max);
-                    if step.finished {
-                        // The path is done: stand (the plan says stop).
-                        out.stop(t, StopReason::Commanded, status)?;
-                    } else if !finite(step.velocity) {
-                        out.stop(t, StopReason::NonFinite, status)?;
-                    } else {
-                        out.send(t, step.velocity, status)?;
-                    }
-                }
-                Wake::DeadlineMissed(_) => {
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
-                }
-                Wake::Interval => {}
-            }
-            Ok::<_, RuntimeError>(Flow::Continue)
-        })
-        .map_err(loop_error)?;
-    final_stop(rt, &mut out);
-    Ok(exit)
+    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick| {
+        let t = tick.header.stamp_ns;
+        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
+        last_tick_ns = Some(t);
+        let p = pose_in.sample(&pose, t, lockstep)?.copied();
+        let mut status = out.status(t);
+        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+            && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns);
+        let scan_now = scan_in.sample(&scan, t, lockstep)?;
+        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+        let (Some(p), Some(scan_now), true) = (p, scan_now, inputs_fresh && scan_fresh) else {
+            out.stop(t, StopReason::InputDeadlineMissed, status)?;
+            return Ok(());
+        };
+        let obstacle = nearest_point(scan_now, &mount, pp.sensing_range_m, &[]);
+        status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+        if !p.pose.is_finite() {
+            out.stop(t, StopReason::NonFinite, status)?;
+            return Ok(());
+        }
+        let step = follower.step(&p.pose, obstacle.as_ref(), dt_s, omega_max);
+        if step.finished {
+            // The path is done: stand (the plan says stop).
+            out.stop(t, StopReason::Commanded, status)?;
+        } else if !finite(step.velocity) {
+            out.stop(t, StopReason::NonFinite, status)?;
+        } else {
+            out.send(t, step.velocity, status)?;
+        }
+        Ok(())
+    })
 }

@@ -538,25 +538,25 @@ impl FlexibleParams {
 
 impl PathParams {
     pub fn following_gains(&self) -> FollowingGains {
-        FollowingGains {
-            v_follow_mps: self.cruise_speed_mps,
-            k1: self.k1,
-            k2: self.k2,
-            gamma: self.gamma,
-            theta_delta_rad: self.theta_delta_deg.to_radians(),
-            beta_delta: self.beta_delta,
-        }
+        FollowingGains::from_manifest(
+            self.cruise_speed_mps,
+            self.k1,
+            self.k2,
+            self.gamma,
+            self.theta_delta_deg,
+            self.beta_delta,
+        )
     }
 
     pub fn avoidance_gains(&self) -> AvoidanceGains {
-        AvoidanceGains {
-            rho_safe_m: self.rho_safe_m,
-            rho_sen_m: self.rho_sen_m,
-            beta_ao: self.beta_ao,
-            k_ao: self.k_ao,
-            alpha_od_rad: self.alpha_od_deg.to_radians(),
-            v_avoid_mps: self.v_avoid_mps,
-        }
+        AvoidanceGains::from_manifest(
+            self.rho_safe_m,
+            self.rho_sen_m,
+            self.beta_ao,
+            self.k_ao,
+            self.alpha_od_deg,
+            self.v_avoid_mps,
+        )
     }
 
     /// The path (corners rounded).
@@ -623,25 +623,25 @@ impl PathParams {
 
 impl LeaderFollowerParams {
     pub fn following_gains(&self) -> FollowingGains {
-        FollowingGains {
-            v_follow_mps: self.v_follow_mps,
-            k1: self.k1,
-            k2: self.k2,
-            gamma: self.gamma,
-            theta_delta_rad: self.theta_delta_deg.to_radians(),
-            beta_delta: self.beta_delta,
-        }
+        FollowingGains::from_manifest(
+            self.v_follow_mps,
+            self.k1,
+            self.k2,
+            self.gamma,
+            self.theta_delta_deg,
+            self.beta_delta,
+        )
     }
 
     pub fn avoidance_gains(&self) -> AvoidanceGains {
-        AvoidanceGains {
-            rho_safe_m: self.rho_safe_m,
-            rho_sen_m: self.rho_sen_m,
-            beta_ao: self.beta_ao,
-            k_ao: self.k_ao,
-            alpha_od_rad: self.alpha_od_deg.to_radians(),
-            v_avoid_mps: self.v_avoid_mps,
-        }
+        AvoidanceGains::from_manifest(
+            self.rho_safe_m,
+            self.rho_sen_m,
+            self.beta_ao,
+            self.k_ao,
+            self.alpha_od_deg,
+            self.v_avoid_mps,
+        )
     }
 
     /// The strategy's configuration these parameters describe.

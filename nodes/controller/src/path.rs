@@ -244,6 +244,25 @@ pub struct FollowingGains {
 }
 
 impl FollowingGains {
+    /// From a manifest's keys (θ_δ in degrees): `[path]` and `[leader_follower]`.
+    pub fn from_manifest(
+        v_follow_mps: f64,
+        k1: f64,
+        k2: f64,
+        gamma: f64,
+        theta_delta_deg: f64,
+        beta_delta: f64,
+    ) -> Self {
+        Self {
+            v_follow_mps,
+            k1,
+            k2,
+            gamma,
+            theta_delta_rad: theta_delta_deg.to_radians(),
+            beta_delta,
+        }
+    }
+
     /// The bound on |ω_f,p| on a straight segment from condition (4.13):
     /// k₂ + θ_δ β_δ v + (2√3/9) γ v.
     pub fn omega_bound(&self) -> f64 {
@@ -339,6 +358,25 @@ pub struct AvoidanceGains {
 }
 
 impl AvoidanceGains {
+    /// From a manifest's keys (angles in degrees): `[path]` and `[leader_follower]`.
+    pub fn from_manifest(
+        rho_safe_m: f64,
+        rho_sen_m: f64,
+        beta_ao: f64,
+        k_ao: f64,
+        alpha_od_deg: f64,
+        v_avoid_mps: f64,
+    ) -> Self {
+        Self {
+            rho_safe_m,
+            rho_sen_m,
+            beta_ao,
+            k_ao,
+            alpha_od_rad: alpha_od_deg.to_radians(),
+            v_avoid_mps,
+        }
+    }
+
     /// G_αo = 2β_αo/α_od: k_αo ≤ ω̄/G_αo keeps |ω_f,a| ≤ ω̄ (ALGORITHMS §4).
     pub fn g_alpha_o(&self) -> f64 {
         2.0 * self.beta_ao / self.alpha_od_rad
