@@ -223,3 +223,57 @@ fn check_reports_4_10_with_both_xi_alpha_and_warns_for_table_4_1() {
     assert!(!stderr.contains("f1-controller"), "{stderr}");
     assert!(stderr.contains("f2-controller: (4.10)"), "{stderr}");
 }
+
+/// Algorithm 4.2 end to end: a camera that stays blind. f1 drives to where it last
+/// saw the leader, holds, searches in place, and after `search_timeout_s` stands
+/// still with `leader_lost` (logged from `{r}/control_status`'s stop reason).
+#[test]
+fn a_leader_lost_for_good_ends_in_leader_lost_standing_still() {
+    let dir = std::env::temp_dir().join(format!("echelon-lost-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("lost.mcap");
+    let domain = support::unique_domain("lost");
+    let manifest = support::repo().join("launch/sim/leader_follower.toml");
+    let record = path.display().to_string();
+    let mut stack = support::LaunchedStack::launch(
+        &manifest,
+        &domain,
+        &[
+            "--record",
+            &record,
+            "--set",
+            "duration_s=22.0",
+            "--set",
+            "process.sim.params.camera_outages=[{ robot = \"f1\", from_s = 2.0, to_s = 30.0 }]",
+            "--set",
+            "process.f1-controller.params.leader_follower.search_timeout_s=15.0",
+        ],
+    );
+    let status = stack
+        .wait_exit(std::time::Duration::from_secs(300))
+        .expect("the run did not finish");
+    assert!(status.success(), "{:#?}", stack.log);
+    let log = stack.log.join("\n");
+    for transition in [
+        "f1: Tracking -> Returning",
+        "f1: Returning -> Holding",
+        "f1: Holding -> Searching",
+        "f1: Searching -> Lost",
+        "stopping: LeaderLost",
+    ] {
+        assert!(log.contains(transition), "no `{transition}` in\n{log}");
+    }
+    // Lost at 2 s + loss_after_s (0.3 s) + 15 s: from then on f1 commands a stop.
+    let (recording, _) = read_finished(&path, 22.0);
+    let t0 = recording.truths[0].header.stamp_ns;
+    let after: Vec<_> = recording.commands["f1"]
+        .iter()
+        .filter(|c| (c.header.stamp_ns - t0) as f64 * 1e-9 > 17.4)
+        .collect();
+    assert!(after.len() > 100, "{} commands after 17.4 s", after.len());
+    assert!(
+        after.iter().all(|c| c.v_mps == 0.0 && c.omega_radps == 0.0),
+        "f1 moved after it gave up"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -799,6 +799,69 @@ mod tests {
     }
 
     #[test]
+    fn a_leader_follower_table_is_optional_and_defaults_to_table_4_1() {
+        let p = parse("strategy = 'leader_follower'").unwrap();
+        p.validate().unwrap();
+        let c = p.leader_follower_params().config().unwrap();
+        assert_eq!(
+            (
+                c.tracking.rho.min,
+                c.tracking.rho.desired,
+                c.tracking.rho.max
+            ),
+            (1.0, 1.5, 3.0)
+        );
+        assert!((c.tracking.alpha.max - 35f64.to_radians()).abs() < 1e-12);
+        assert_eq!((c.tracking.k_rho, c.tracking.k_alpha), (0.007, 0.7));
+        assert_eq!(
+            (c.tracking.v_bar_f_mps, c.tracking.omega_bar_f_radps),
+            (1.0, 2.5)
+        );
+        assert_eq!((c.following.v_follow_mps, c.avoidance.k_ao), (0.3, 1.0));
+        // Table 4.1's two broken conditions are warnings, with the P3-AT's limits.
+        let w = p.warnings(&p3at());
+        assert_eq!(w.len(), 2, "{w:#?}");
+        // Beyond the robot's limits: one more.
+        let fast =
+            parse("strategy = 'leader_follower'\n[leader_follower]\nv_bar_f_mps = 1.5").unwrap();
+        assert!(
+            fast.warnings(&p3at())
+                .iter()
+                .any(|w| w.contains("v_bar_f_mps"))
+        );
+        let bad = ["strategy = 'leader_follower'\n[leader_follower]\nrho_typo = 1.0"];
+        for text in bad {
+            assert!(parse(text).is_err(), "parsed: {text}");
+        }
+        let invalid = [
+            "strategy = 'leader_follower'\n[leader_follower]\nrho_d_m = 0.5",
+            "strategy = 'leader_follower'\n[leader_follower]\nalpha_max_deg = 95.0",
+            "strategy = 'leader_follower'\n[leader_follower]\nk_rho = 0.0",
+            "strategy = 'leader_follower'\n[leader_follower]\nrho_sen_m = 0.4",
+            "strategy = 'leader_follower'\n[leader_follower]\ntheta_delta_deg = 120.0",
+            "strategy = 'leader_follower'\n[path]\nwaypoints = [[0, 0], [1, 0]]",
+            "strategy = 'path'\n[path]\nwaypoints = [[0, 0], [1, 0]]\n[leader_follower]\nk_rho = 0.01",
+        ];
+        for text in invalid {
+            assert!(parse(text).unwrap().validate().is_err(), "accepted: {text}");
+        }
+        let e = parse("strategy = 'leader_follower'\n[leader_follower]\nk_rho = -1.0")
+            .unwrap()
+            .validate()
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "leader_follower.k_rho: must be finite and > 0, got -1"
+        );
+        // The shared (4.11, 4.12) checks still name the path's keys.
+        let e = parse("strategy = 'path'\n[path]\nwaypoints = [[0, 0], [1, 0]]\nk1 = 0.0")
+            .unwrap()
+            .validate()
+            .unwrap_err();
+        assert_eq!(e.to_string(), "path.k1: must be finite and > 0, got 0");
+    }
+
+    #[test]
     fn what_cannot_run_is_refused() {
         assert!(parse("strategy = 'flexible'\nspeed = 1").is_err());
         assert!(parse("strategy = 'flexible'\n[flexible]\nrho_typo = 1").is_err());
