@@ -277,3 +277,26 @@ fn a_leader_lost_for_good_ends_in_leader_lost_standing_still() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn check_refuses_a_leader_follower_controller_whose_robot_follows_no_one() {
+    let urdf = support::repo().join("robots/p3at.urdf");
+    let manifest = support::write_manifest(
+        "lf-no-leader",
+        &format!(
+            "name = \"lf-no-leader\"\n[robots.f1]\nurdf = \"{}\"\n[process.c]\nkind = \"controller\"\nrobot = \"f1\"\nparams = {{ strategy = \"leader_follower\" }}\n",
+            urdf.display()
+        ),
+    );
+    let out = std::process::Command::new(support::echelon())
+        .arg("check")
+        .arg(&manifest)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("process c") && stderr.contains("follows no robot"),
+        "{stderr}"
+    );
+}

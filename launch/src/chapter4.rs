@@ -33,3 +33,33 @@ pub fn conditions(manifest: &Manifest) -> Vec<(String, ConditionReport)> {
         .filter_map(|(p, lp)| Some((p.name.clone(), lp.conditions()?)))
         .collect()
 }
+
+/// `echelon check` for a controller process: it runs for a robot of the stack, and
+/// a `leader_follower` controller's robot follows someone (`leader = "…"` in
+/// `[robots]`: whom its camera looks for) and has a camera in its URDF; otherwise
+/// it would search forever.
+pub fn check_controller(manifest: &Manifest, process: &Process) -> anyhow::Result<()> {
+    let placement = crate::scenario::placement(manifest, process.robot.as_deref())?;
+    if !controllers(manifest)
+        .iter()
+        .any(|(p, _)| p.name == process.name)
+    {
+        return Ok(());
+    }
+    let robot = placement.robot.name;
+    if placement.leader.is_none() {
+        anyhow::bail!(
+            "strategy \"leader_follower\": robot {robot} follows no robot (give it `leader = \"…\"` in [robots.{robot}])"
+        );
+    }
+    let urdf = manifest.robots.get(&robot).and_then(|r| r.urdf.as_ref());
+    if let Some(urdf) = urdf
+        && sim::robot::load_robot(urdf)?.camera.is_none()
+    {
+        anyhow::bail!(
+            "strategy \"leader_follower\": robot {robot} has no camera in {}",
+            urdf.display()
+        );
+    }
+    Ok(())
+}

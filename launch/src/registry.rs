@@ -216,7 +216,7 @@ pub const KINDS: &[NodeKind] = &[
             }
             Ok(controller::run(rt, &params, &placement)?)
         },
-        check_stack: Some(needs_robot),
+        check_stack: Some(crate::chapter4::check_controller),
     },
     NodeKind {
         name: "recorder",

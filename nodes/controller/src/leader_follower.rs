@@ -1005,6 +1005,42 @@ mod tests {
     }
 
     #[test]
+    fn algorithm_4_1_stays_on_top_of_tracking() {
+        let c = table_4_1();
+        let mut lf = LeaderFollower::new(c);
+        let mut at = |obstacle: ObstaclePoint| {
+            lf.step(&Input {
+                t_ns: 0,
+                odom: Pose2::IDENTITY,
+                detection: Some((2.0, 0.0)),
+                obstacle: Some(&obstacle),
+                dt_s: TS,
+            })
+        };
+        // R_SF: an obstacle 0.4 m ahead, a little left: stop and turn right.
+        let s = at(ObstaclePoint::from_position([0.4, 0.05]));
+        assert_eq!(
+            (s.phase, s.region),
+            (Phase::Tracking, ObstacleRegion::SafeFront)
+        );
+        assert!(
+            s.velocity.v_mps == 0.0 && s.velocity.omega_radps < 0.0,
+            "{s:?}"
+        );
+        assert!(s.velocity.omega_radps >= -2.5);
+        // R_TF: 0.7 m ahead on the right: keep v_f,t, turn left on top of ω_f,t.
+        let s = at(ObstaclePoint::from_position([0.6, -0.36]));
+        assert_eq!(s.region, ObstacleRegion::TrackFront);
+        let track = tracking_law(2.0, 0.0, &c.tracking);
+        assert_eq!(s.velocity.v_mps, track.v_mps);
+        assert!(s.velocity.omega_radps > track.omega_radps);
+        // R_SB: 0.4 m behind: drive away at v_avoid.
+        let s = at(ObstaclePoint::from_position([-0.4, 0.0]));
+        assert_eq!(s.region, ObstacleRegion::SafeBack);
+        assert_eq!(s.velocity, vel(0.3, 0.0));
+    }
+
+    #[test]
     fn tracking_stays_inside_the_bounds_when_4_10_is_broken() {
         // Table 4.1's k_α can ask for |ω_f,t| > ω̄_f (ALGORITHMS §4): saturated.
         let c = table_4_1();
