@@ -1,7 +1,8 @@
 //! Table 4.1 as users run it: `echelon launch launch/sim/leader_follower.toml`,
 //! the snake formation leader → f1 → f2 through the chapter 4 maze on the real
 //! multi-process stack in lockstep, recorded, and asserted on the recording
-//! against what the thesis reports (ALGORITHMS §6, chapter 4).
+//! against what the thesis reports (ALGORITHMS §6, chapter 4), and run twice for
+//! determinism.
 
 use controller::leader_follower::ConditionReport;
 use interfaces::geometry::Pose2;
@@ -40,6 +41,7 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
         started.elapsed().as_secs_f64()
     );
 
+    let first = std::fs::read(&path).unwrap();
     let (recording, report) = read_finished(&path, 160.0);
     let manifest = recording.manifest.as_ref().unwrap();
     let names: Vec<&str> = manifest.robots.keys().map(String::as_str).collect();
@@ -168,6 +170,12 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
             );
         }
     }
+    // The same seed and manifest: the same recording, byte for byte.
+    run_recorded("launch/sim/leader_follower.toml", "table41", &path);
+    assert!(
+        first == std::fs::read(&path).unwrap(),
+        "two runs of Table 4.1 with seed 1 recorded different bytes"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
