@@ -398,9 +398,6 @@ pub struct Step {
     pub region: ObstacleRegion,
     /// The (ρ, α) tracked this tick (measured or carried by odometry).
     pub rho_alpha: Option<(f64, f64)>,
-    /// The leader's position the law used, in the body frame (for masking its laser
-    /// points): `None` when not tracking.
-    pub leader_body: Option<[f64; 2]>,
 }
 
 /// The last detection, kept in the odometry frame.
@@ -459,12 +456,6 @@ impl LeaderFollower {
         &self.config
     }
 
-    /// Forget everything (after a stop for stale input): the next tick starts over
-    /// from `Waiting`, with the last seen leader position kept.
-    pub fn reset(&mut self) {
-        self.state = None;
-    }
-
     pub fn phase(&self) -> Phase {
         match &self.state {
             None | Some(State::Waiting { .. }) => Phase::Waiting,
@@ -503,7 +494,6 @@ impl LeaderFollower {
             phase: self.phase(),
             region,
             rho_alpha: None,
-            leader_body: None,
         }
     }
 
@@ -599,7 +589,6 @@ impl LeaderFollower {
                     avoid(track, input.obstacle, &self.config.avoidance, omega_bar);
                 Step {
                     rho_alpha: Some((rho, alpha)),
-                    leader_body: Some(body),
                     ..self.output(velocity, region)
                 }
             }
