@@ -11,6 +11,7 @@ mod support;
 
 mod bench;
 mod hokuyo;
+mod leader_follower;
 mod pioneer;
 mod record;
 mod scenario;

@@ -244,6 +244,25 @@ pub struct FollowingGains {
 }
 
 impl FollowingGains {
+    /// From a manifest's keys (θ_δ in degrees): `[path]` and `[leader_follower]`.
+    pub fn from_manifest(
+        v_follow_mps: f64,
+        k1: f64,
+        k2: f64,
+        gamma: f64,
+        theta_delta_deg: f64,
+        beta_delta: f64,
+    ) -> Self {
+        Self {
+            v_follow_mps,
+            k1,
+            k2,
+            gamma,
+            theta_delta_rad: theta_delta_deg.to_radians(),
+            beta_delta,
+        }
+    }
+
     /// The bound on |ω_f,p| on a straight segment from condition (4.13):
     /// k₂ + θ_δ β_δ v + (2√3/9) γ v.
     pub fn omega_bound(&self) -> f64 {
@@ -339,6 +358,25 @@ pub struct AvoidanceGains {
 }
 
 impl AvoidanceGains {
+    /// From a manifest's keys (angles in degrees): `[path]` and `[leader_follower]`.
+    pub fn from_manifest(
+        rho_safe_m: f64,
+        rho_sen_m: f64,
+        beta_ao: f64,
+        k_ao: f64,
+        alpha_od_deg: f64,
+        v_avoid_mps: f64,
+    ) -> Self {
+        Self {
+            rho_safe_m,
+            rho_sen_m,
+            beta_ao,
+            k_ao,
+            alpha_od_rad: alpha_od_deg.to_radians(),
+            v_avoid_mps,
+        }
+    }
+
     /// G_αo = 2β_αo/α_od: k_αo ≤ ω̄/G_αo keeps |ω_f,a| ≤ ω̄ (ALGORITHMS §4).
     pub fn g_alpha_o(&self) -> f64 {
         2.0 * self.beta_ao / self.alpha_od_rad
@@ -381,6 +419,19 @@ impl ObstacleRegion {
         } else {
             ObstacleRegion::Clear
         }
+    }
+}
+
+/// B_αo of Algorithm 4.1: β_αo (α_o − α_od)²/α_od² on (0, α_od], β_αo (α_o + α_od)²/α_od²
+/// on [−α_od, 0], 0 outside (largest, β_αo, for an obstacle dead ahead).
+pub fn b_alpha_o(alpha_o: f64, g: &AvoidanceGains) -> f64 {
+    let (b, a) = (g.beta_ao, g.alpha_od_rad);
+    if alpha_o > 0.0 && alpha_o <= a {
+        b * (alpha_o - a).powi(2) / (a * a)
+    } else if alpha_o <= 0.0 && alpha_o >= -a {
+        b * (alpha_o + a).powi(2) / (a * a)
+    } else {
+        0.0
     }
 }
 
@@ -682,16 +733,7 @@ mod tests {
     #[test]
     fn grad_b_alpha_o_matches_a_central_difference_and_turns_away() {
         let g = avoidance();
-        let b = |a: f64| {
-            let od = g.alpha_od_rad;
-            if a > 0.0 && a <= od {
-                g.beta_ao * (a - od).powi(2) / (od * od)
-            } else if a <= 0.0 && a >= -od {
-                g.beta_ao * (a + od).powi(2) / (od * od)
-            } else {
-                0.0
-            }
-        };
+        let b = |a: f64| b_alpha_o(a, &g);
         let h = 1e-6;
         for a in [-1.6, -0.9, -0.2, 0.1, 0.7, 1.5, 2.0, -2.5] {
             let fd = (b(a + h) - b(a - h)) / (2.0 * h);
