@@ -40,9 +40,10 @@ fn a_short_latency_bench_measures_every_hop_and_every_series() {
     }
     assert_eq!(bench["end_to_end_us"]["samples"], 300);
 
-    // The four stages of the pipeline, each measured for every sample.
+    // The source and the four stages of the pipeline, each measured for
+    // every sample.
     let hops = bench["hops"].as_array().unwrap();
-    assert_eq!(hops.len(), 4, "{hops:?}");
+    assert_eq!(hops.len(), 5, "{hops:?}");
     for hop in hops {
         assert_eq!(hop["latency_us"]["samples"], 300, "{hop}");
     }

@@ -119,8 +119,12 @@ pub struct Goals {
     /// Unix-socket / iceoryx2 one-hop p99 at each sweep size; goal ≥ 5 at 6 KB
     /// and growing.
     pub sweep_uds_over_iceoryx2_p99: Vec<(usize, f64)>,
-    /// Allocations in every pipeline process after warm-up; goal 0.
+    /// Allocations per loop cycle, the most of any pipeline process (goal 0;
+    /// iceoryx2 0.10's own one per sent sample included).
     pub allocations_per_cycle_max: Option<f64>,
+    /// Allocations of all pipeline processes beyond iceoryx2's one per sent
+    /// sample: echelon's own (goal 0).
+    pub own_allocations_total: Option<u64>,
 }
 
 /// Transports from the camera to the base: source → estimator →
@@ -191,6 +195,10 @@ pub fn run(args: &LatencyArgs) -> Result<LatencyBench> {
             .iter()
             .map(|a| a.allocations.map(|n| n as f64 / a.cycles.max(1) as f64))
             .try_fold(0.0f64, |m, a| a.map(|a| m.max(a))),
+        own_allocations_total: allocations
+            .iter()
+            .map(|a| a.own_allocations)
+            .try_fold(0u64, |sum, a| a.map(|a| sum + a)),
     };
     Ok(LatencyBench {
         samples: args.samples,
@@ -384,6 +392,8 @@ const IN_FLIGHT: usize = 256;
 struct Flight {
     stamp: u64,
     tick: u64,
+    /// When the probe had published the tick (after its inputs).
+    ticked: u64,
     seen: [u64; 3],
 }
 
@@ -391,7 +401,7 @@ struct Flight {
 struct Probe {
     flights: [Flight; IN_FLIGHT],
     next: usize,
-    hops: [Vec<u64>; 4],
+    hops: [Vec<u64>; 5],
     end_to_end: Vec<u64>,
     intervals: Vec<u64>,
     measure_from_ns: u64,
@@ -436,7 +446,7 @@ impl Probe {
         if f.seen.contains(&0) {
             return;
         }
-        let times = [f.stamp, f.seen[0], f.seen[1], f.seen[2], now];
+        let times = [f.stamp, f.ticked, f.seen[0], f.seen[1], f.seen[2], now];
         for (hop, w) in self.hops.iter_mut().zip(times.windows(2)) {
             hop.push(w[1].saturating_sub(w[0]));
         }
@@ -551,6 +561,7 @@ pub fn run_probe(
                 probe.flights[slot] = Flight {
                     stamp: t,
                     tick: step,
+                    ticked: 0,
                     seen: [0; 3],
                 };
                 probe.next = (slot + 1) % IN_FLIGHT;
@@ -559,6 +570,7 @@ pub fn run_probe(
                     step,
                     period_ns,
                 })?;
+                probe.flights[slot].ticked = monotonic_ns();
             }
             Wake::Input(0) => {
                 estimate.for_each(|m| probe.stage(0, m.header.stamp_ns, now))?;
@@ -581,7 +593,8 @@ pub fn run_probe(
     });
     let exit = exit.map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let names = [
-        "source → estimator (tick to leader estimate)",
+        "source: camera, both bases, laser, then the tick published",
+        "tick → estimator's leader estimate",
         "estimator → reconstructor (to leader track)",
         "reconstructor → reference",
         "reference → controller (to the command at the base)",
@@ -664,20 +677,26 @@ pub fn table(b: &LatencyBench) -> String {
             r.uds_us.p99 / r.iceoryx2_us.p99
         ));
     }
-    out.push_str("\nAllocations per loop cycle after warm-up\n\n| process | cycles | allocations |\n|---|---|---|\n");
+    out.push_str("\nAllocations after warm-up (iceoryx2 0.10 allocates one per sample it loans)\n\n| process | loop cycles | allocations | samples sent | echelon's own |\n|---|---|---|---|---|\n");
+    let counted = |n: Option<u64>| n.map_or("not counted".to_owned(), |n| n.to_string());
     for a in &b.allocations {
         out.push_str(&format!(
-            "| {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} |\n",
             a.process,
             a.cycles,
-            a.allocations
-                .map_or("not counted".to_owned(), |n| n.to_string())
+            counted(a.allocations),
+            a.samples_sent,
+            counted(a.own_allocations)
         ));
     }
     let g = &b.goals;
     out.push_str(&format!(
-        "\nGoals: relay p99 / (floor p99 × {} transports) = {:.2} (≤ 3); Unix-socket chain p99 / pipeline p99 = {:.2} (≥ 5); lost commands {}\n",
-        b.transports_end_to_end, g.transport_overhead_vs_floor, g.uds_over_pipeline_p99, b.lost
+        "\nGoals: relay p99 / (floor p99 × {} transports) = {:.2} (≤ 3); Unix-socket chain p99 / pipeline p99 = {:.2} (≥ 5); echelon's own allocations {}; lost commands {}\n",
+        b.transports_end_to_end,
+        g.transport_overhead_vs_floor,
+        g.uds_over_pipeline_p99,
+        counted(g.own_allocations_total),
+        b.lost
     ));
     out
 }

@@ -19,6 +19,16 @@ pub const WARMUP_MS_ENV: &str = "ECHELON_ALLOC_WARMUP_MS";
 
 static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static INSTALLED: AtomicBool = AtomicBool::new(false);
+/// Samples this process has sent: iceoryx2 0.10 allocates one small `Rc` per
+/// loaned sample (`SampleMutUninit::new`), so a node's own allocations are its
+/// count minus this.
+static SAMPLES_SENT: AtomicU64 = AtomicU64::new(0);
+
+/// Counts one sent sample (the ports call it).
+#[inline]
+pub(super) fn note_sample_sent() {
+    SAMPLES_SENT.fetch_add(1, Ordering::Relaxed);
+}
 
 /// The system allocator, counting every allocation and reallocation of the
 /// process (all threads).
@@ -72,8 +82,13 @@ pub struct AllocationReport {
     pub cycles: u64,
     /// Allocations in those cycles; `None` when the allocator is not counting.
     pub allocations: Option<u64>,
-    /// Cycles in which at least one allocation happened.
+    /// Cycles with more allocations than samples sent.
     pub cycles_with_allocations: u64,
+    /// Samples sent in those cycles: iceoryx2 0.10 makes one allocation per
+    /// sample it loans, which no caller can avoid.
+    pub samples_sent: u64,
+    /// Allocations beyond iceoryx2's one per sent sample: the node's own.
+    pub own_allocations: Option<u64>,
     pub warmup_ms: u64,
 }
 
@@ -87,6 +102,8 @@ pub(super) struct CycleCounter {
     allocations: u64,
     cycles_with_allocations: u64,
     last: u64,
+    samples_sent: u64,
+    last_sent: u64,
 }
 
 impl CycleCounter {
@@ -103,6 +120,8 @@ impl CycleCounter {
             allocations: 0,
             cycles_with_allocations: 0,
             last: 0,
+            samples_sent: 0,
+            last_sent: 0,
         }
     }
 
@@ -111,15 +130,19 @@ impl CycleCounter {
     #[inline]
     pub(super) fn cycle(&mut self) {
         let total = ALLOCATIONS.load(Ordering::Relaxed);
+        let sent = SAMPLES_SENT.load(Ordering::Relaxed);
         if self.counting {
             let new = total - self.last;
+            let new_sent = sent - self.last_sent;
             self.cycles += 1;
             self.allocations += new;
-            self.cycles_with_allocations += u64::from(new > 0);
+            self.samples_sent += new_sent;
+            self.cycles_with_allocations += u64::from(new > new_sent);
         } else if super::monotonic_ns() >= self.warmup_ends_ns {
             self.counting = true;
         }
         self.last = total;
+        self.last_sent = sent;
     }
 
     /// Writes the report if the environment asks for one. Never fails the
@@ -134,6 +157,9 @@ impl CycleCounter {
             cycles: self.cycles,
             allocations: allocations().map(|_| self.allocations),
             cycles_with_allocations: self.cycles_with_allocations,
+            samples_sent: self.samples_sent,
+            own_allocations: allocations()
+                .map(|_| self.allocations.saturating_sub(self.samples_sent)),
             warmup_ms: self.warmup_ms,
         };
         let file = std::path::Path::new(&dir).join(format!("{}.json", process.replace('/', "_")));

@@ -63,6 +63,7 @@ impl<T: Message + Debug> Publication<T> {
             .write_payload(message)
             .send()
             .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
+        super::alloc::note_sample_sent();
         self.next_seq += 1;
         self.notifier
             .notify()
@@ -95,6 +96,7 @@ impl<T: Message + Debug> Publication<T> {
         let delivered = sample
             .send()
             .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
+        super::alloc::note_sample_sent();
         self.next_seq += 1;
         self.notifier
             .notify()
