@@ -15,6 +15,7 @@ mod record;
 mod scenario;
 mod sim;
 mod spine;
+mod virtual_structure;
 mod zed;
 
 #[global_allocator]

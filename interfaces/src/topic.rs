@@ -88,8 +88,10 @@ impl<T> Topic<T> {
     }
 }
 
-/// A per-robot topic such as `{robot}/scan`.
+/// A per-robot topic such as `{robot}/scan` (or, in a namespace,
+/// `fleet/{robot}/pose`).
 pub struct RobotTopic<T> {
+    namespace: &'static str,
     suffix: &'static str,
     qos: Qos,
     _message: PhantomData<fn() -> T>,
@@ -98,6 +100,7 @@ pub struct RobotTopic<T> {
 impl<T> RobotTopic<T> {
     pub const fn new(suffix: &'static str) -> Self {
         RobotTopic {
+            namespace: "",
             suffix,
             qos: Qos::DEFAULT,
             _message: PhantomData,
@@ -108,9 +111,20 @@ impl<T> RobotTopic<T> {
         RobotTopic { qos, ..self }
     }
 
-    /// The topic of robot `robot`: `{robot}/{suffix}`.
+    /// The same topic under a shared namespace: `{namespace}/{robot}/{suffix}`.
+    pub const fn in_namespace(self, namespace: &'static str) -> Self {
+        RobotTopic { namespace, ..self }
+    }
+
+    /// The topic of robot `robot`: `{robot}/{suffix}` (`{namespace}/{robot}/{suffix}`
+    /// in a namespace).
     pub fn of(&self, robot: &str) -> TopicName<T> {
-        TopicName::with_qos(format!("{robot}/{}", self.suffix), self.qos)
+        let name = if self.namespace.is_empty() {
+            format!("{robot}/{}", self.suffix)
+        } else {
+            format!("{}/{robot}/{}", self.namespace, self.suffix)
+        };
+        TopicName::with_qos(name, self.qos)
     }
 
     pub fn suffix(&self) -> &'static str {
@@ -179,6 +193,7 @@ mod tests {
     fn robot_topics_are_namespaced_by_robot() {
         assert_eq!(SCAN.of("f1").as_str(), "f1/scan");
         assert_eq!(SCAN.of("leader").as_str(), "leader/scan");
+        assert_eq!(names::FLEET_POSE.of("r2").as_str(), "fleet/r2/pose");
     }
 
     #[test]
@@ -219,6 +234,11 @@ pub mod names {
     pub const CLOCK: Topic<Tick> = Topic::new("sim/clock").with_qos(Qos::DEFAULT.with_buffer(16));
     /// `sim/truth`: ground truth, for the recorder and the report only.
     pub const TRUTH: Topic<GroundTruth> = Topic::new("sim/truth");
+    /// `fleet/{r}/pose`: robot r's `{r}/pose` as its neighbours receive it (chapter 3,
+    /// DESIGN §2): the robot's own virtual-structure controller re-publishes the pose
+    /// it used each tick, the bridge carries it to other hosts.
+    pub const FLEET_POSE: RobotTopic<LocalisationPose> =
+        RobotTopic::new("pose").in_namespace("fleet");
     /// `fleet/reference`: the virtual leader of chapter 3.
     pub const FLEET_REFERENCE: Topic<FormationReference> = Topic::new("fleet/reference");
     /// `recorder/progress`: the newest tick the recorder has written completely

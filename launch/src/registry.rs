@@ -75,6 +75,12 @@ impl NodeParams for clock::ClockParams {
     }
 }
 
+impl NodeParams for virtual_leader::Params {
+    fn validate(&self) -> Result<(), String> {
+        virtual_leader::Params::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for demo::RelayParams {
     fn validate(&self) -> Result<(), String> {
         demo::RelayParams::validate(self).map_err(|e| e.to_string())
@@ -198,7 +204,7 @@ pub const KINDS: &[NodeKind] = &[
     },
     NodeKind {
         name: "controller",
-        summary: "formation controllers: flexible (ch. 5, eqs. 5.21/5.31), path (eqs. 4.11-4.12, Alg. 4.1)",
+        summary: "formation controllers: flexible (ch. 5, eqs. 5.21/5.31), path (eqs. 4.11-4.12, Alg. 4.1), virtual_structure (ch. 3, eqs. 3.11-3.13)",
         check_params: check::<controller::ControllerParams>,
         run: |rt, cx| {
             let mut params: controller::ControllerParams = parse(&cx.params)?;
@@ -216,7 +222,20 @@ pub const KINDS: &[NodeKind] = &[
             }
             Ok(controller::run(rt, &params, &placement)?)
         },
-        check_stack: Some(needs_robot),
+        check_stack: Some(|manifest, process| {
+            needs_robot(manifest, process)?;
+            crate::scenario::check_virtual_structure(manifest, process)
+        }),
+    },
+    NodeKind {
+        name: "virtual_leader",
+        summary: "chapter 3's virtual leader: fleet/reference from a (v, ω) profile, every tick of sim/clock",
+        check_params: check::<virtual_leader::Params>,
+        run: |rt, cx| {
+            let params: virtual_leader::Params = parse(&cx.params)?;
+            Ok(virtual_leader::node::run(rt, &params)?)
+        },
+        check_stack: None,
     },
     NodeKind {
         name: "recorder",
@@ -230,7 +249,14 @@ pub const KINDS: &[NodeKind] = &[
                 .context("the recorder needs the stack's manifest (--manifest)")?;
             let setup = crate::scenario::recording_setup(manifest)?;
             let names: Vec<&String> = manifest.robots.keys().collect();
-            let topics = recorder::TopicList::stack(&names);
+            let mut topics = recorder::TopicList::stack(&names);
+            if manifest
+                .processes
+                .iter()
+                .any(|p| p.kind == "virtual_leader")
+            {
+                topics.push(recorder::RecordedTopic::FleetReference);
+            }
             Ok(recorder::node::run(rt, &params, setup, &topics)?)
         },
         check_stack: None,

@@ -180,3 +180,68 @@ pub fn recording_setup(manifest: &Manifest) -> Result<recorder::RecordingSetup> 
         world_obstacles,
     })
 }
+
+/// The `[virtual_structure]` table of a controller process, if it runs that
+/// strategy.
+pub fn virtual_structure_params(
+    process: &crate::manifest::Process,
+) -> Option<controller::VirtualStructureParams> {
+    if process.kind != "controller" {
+        return None;
+    }
+    let params: controller::ControllerParams =
+        toml::Value::Table(process.params.clone()).try_into().ok()?;
+    (params.strategy == controller::StrategyKind::VirtualStructure)
+        .then_some(params.virtual_structure)
+        .flatten()
+}
+
+/// Chapter 3's stack-wide conditions for a `virtual_structure` controller: its
+/// robot has a slot, every slot is a robot of the stack, a `virtual_leader`
+/// publishes the reference, and every virtual-structure controller of the stack
+/// holds the same formation and constraints (they are one structure).
+pub fn check_virtual_structure(
+    manifest: &Manifest,
+    process: &crate::manifest::Process,
+) -> Result<()> {
+    let Some(mine) = virtual_structure_params(process) else {
+        return Ok(());
+    };
+    let robot = process.robot.as_deref().unwrap_or_default();
+    anyhow::ensure!(
+        mine.slots.contains_key(robot),
+        "virtual_structure.slots has no slot for {robot}, the robot of this controller"
+    );
+    if let Some(name) = mine
+        .slots
+        .keys()
+        .find(|n| !manifest.robots.contains_key(*n))
+    {
+        anyhow::bail!("virtual_structure.slots: {name} is not in [robots]");
+    }
+    anyhow::ensure!(
+        manifest
+            .processes
+            .iter()
+            .any(|p| p.kind == "virtual_leader"),
+        "a virtual_structure controller needs a `virtual_leader` process (fleet/reference)"
+    );
+    for other in &manifest.processes {
+        if let Some(theirs) = virtual_structure_params(other) {
+            // Everything but the ablation switch and the mask must agree.
+            let comparable =
+                |p: &controller::VirtualStructureParams| controller::VirtualStructureParams {
+                    transition_bands: true,
+                    mask_margin_m: 0.0,
+                    ..p.clone()
+                };
+            anyhow::ensure!(
+                comparable(&mine) == comparable(&theirs),
+                "the [virtual_structure] tables of {} and {} differ: the formation is one structure",
+                process.name,
+                other.name
+            );
+        }
+    }
+    Ok(())
+}

@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use interfaces::geometry::{Pose2, angle_diff};
-use interfaces::msg::{BaseCommand, GroundTruth, LeaderDetection, Message, RelativePoseEstimate};
+use interfaces::msg::{
+    BaseCommand, FormationReference, GroundTruth, LeaderDetection, Message, RelativePoseEstimate,
+};
 use serde::Serialize;
 
 use crate::manifest::Manifest;
@@ -30,6 +32,8 @@ pub struct Recording {
     pub commands: BTreeMap<String, Vec<BaseCommand>>,
     pub detections: BTreeMap<String, Vec<LeaderDetection>>,
     pub estimates: BTreeMap<String, Vec<RelativePoseEstimate>>,
+    /// `fleet/reference` (chapter 3's virtual leader).
+    pub formation_references: Vec<FormationReference>,
     pub messages: usize,
 }
 
@@ -95,6 +99,10 @@ pub fn read(path: &Path) -> Result<Recording> {
                     .map(|(r, _)| r.trim_start_matches('/').to_owned());
                 match schema.as_str() {
                     GroundTruth::TYPE_NAME => rec.truths.extend(decode::<GroundTruth>(&data)),
+                    FormationReference::TYPE_NAME => {
+                        rec.formation_references
+                            .extend(decode::<FormationReference>(&data))
+                    }
                     BaseCommand::TYPE_NAME => {
                         if let (Some(robot), Some(m)) = (robot, decode::<BaseCommand>(&data)) {
                             rec.commands.entry(robot).or_default().push(m);
@@ -172,6 +180,10 @@ pub struct RobotReport {
     pub leader_loss_events: Option<usize>,
     pub max_reacquire_s: Option<f64>,
     pub estimator_rmse_m: Option<f64>,
+    /// Σ_k ‖u_k − u_{k−1}‖ with u = (v, l ω) of the commands (l of the
+    /// virtual-structure controller, else 1 m): the chattering measure of the
+    /// Fig. 3.7 ablation (ALGORITHMS §3), m/s.
+    pub input_total_variation: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -179,6 +191,8 @@ pub struct Report {
     pub scenario: String,
     pub duration_s: f64,
     pub truncated: bool,
+    /// The smallest λ₂ of the communication graph {(i, j): d_ij ≤ R} over the run
+    /// (chapter 3, with R of its virtual-structure controllers).
     pub lambda2_min: Option<f64>,
     pub robots: BTreeMap<String, RobotReport>,
     /// What could not be computed, and why.
@@ -281,6 +295,17 @@ pub fn analyse(rec: &Recording) -> Report {
         });
     let slots = rec.manifest.as_ref().map(slots).unwrap_or_default();
     let leaders = leaders_of(rec.manifest.as_ref());
+    let structure = rec.manifest.as_ref().and_then(virtual_structure);
+    let l_m = structure.as_ref().map_or(1.0, |s| s.l_m);
+    let lambda2_min = structure.as_ref().and_then(|s| {
+        lambda2_series(rec, s.comm_range_m)
+            .into_iter()
+            .map(|x| x.1)
+            .reduce(f64::min)
+    });
+    if structure.is_some() && rec.formation_references.is_empty() {
+        missing.push("no fleet/reference recorded: no tracking error".to_owned());
+    }
 
     let mut robots = BTreeMap::new();
     for (i, name) in names.iter().enumerate() {
@@ -315,6 +340,11 @@ pub fn analyse(rec: &Recording) -> Report {
         if let Some(cmds) = rec.commands.get(name) {
             r.max_abs_v = cmds.iter().map(|c| c.v_mps.abs()).reduce(f64::max);
             r.max_abs_omega = cmds.iter().map(|c| c.omega_radps.abs()).reduce(f64::max);
+            r.input_total_variation = Some(total_variation(cmds, l_m));
+        }
+        if let Some(slot) = structure.as_ref().and_then(|s| s.slots.get(name)) {
+            let samples = tracking_samples(rec, scene.as_ref(), i, *slot, &time);
+            formation_from_samples(&mut r, &samples);
         }
         if let Some(dets) = rec.detections.get(name) {
             let (events, longest) = losses(
@@ -357,7 +387,7 @@ pub fn analyse(rec: &Recording) -> Report {
         scenario,
         duration_s: time(t1),
         truncated: rec.truncated,
-        lambda2_min: None,
+        lambda2_min,
         robots,
         missing,
     }
@@ -432,6 +462,11 @@ fn formation(
     time: &dyn Fn(u64) -> f64,
 ) {
     let samples = formation_samples(rec, scene, i, leader, slot, time);
+    formation_from_samples(r, &samples);
+}
+
+/// Error spreads, convergence and the share within 0.2 m from (time, error, free).
+fn formation_from_samples(r: &mut RobotReport, samples: &[(f64, f64, bool)]) {
     let all: Vec<(f64, f64)> = samples.iter().map(|&(t, e, _)| (t, e)).collect();
     let free: Vec<(f64, f64)> = samples
         .iter()
@@ -465,6 +500,107 @@ fn formation(
             );
         }
     }
+}
+
+/// What the report needs of chapter 3's formation, from the manifest's
+/// virtual-structure controllers (they all hold the same table).
+pub struct Structure {
+    pub slots: BTreeMap<String, [f64; 2]>,
+    pub comm_range_m: f64,
+    pub l_m: f64,
+}
+
+/// The virtual structure of a manifest, if it runs one.
+pub fn virtual_structure(manifest: &Manifest) -> Option<Structure> {
+    let p = manifest
+        .processes
+        .iter()
+        .find_map(crate::scenario::virtual_structure_params)?;
+    Some(Structure {
+        slots: p.slots,
+        comm_range_m: p.comm_range_m,
+        l_m: p.l_m,
+    })
+}
+
+/// Robot `i`'s tracking error ‖p_d,i − p_i‖ (3.12) against its slot of the
+/// recorded `fleet/reference`, per truth sample with a reference of the same
+/// stamp: (time, error, in free space: farther than [`FREE_CLEARANCE_M`] from
+/// every obstacle).
+pub fn tracking_samples(
+    rec: &Recording,
+    scene: Option<&sim::scene::Scene>,
+    i: usize,
+    slot: [f64; 2],
+    time: &dyn Fn(u64) -> f64,
+) -> Vec<(f64, f64, bool)> {
+    let reference: BTreeMap<u64, &FormationReference> = rec
+        .formation_references
+        .iter()
+        .map(|r| (r.header.stamp_ns, r))
+        .collect();
+    rec.truths
+        .iter()
+        .filter_map(|t| {
+            let me = t.robot(i)?.pose;
+            let xd = reference.get(&t.header.stamp_ns)?.pose;
+            let p_d = xd.transform_point(slot);
+            let e = (me.x - p_d[0]).hypot(me.y - p_d[1]);
+            let free = scene.is_none_or(|s| {
+                s.clearance([me.x, me.y])
+                    .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+            });
+            Some((time(t.header.stamp_ns), e, free))
+        })
+        .collect()
+}
+
+/// λ₂ of the Laplacian of {(i, j): d_ij ≤ `range_m`} over robot positions: > 0
+/// iff the graph is connected (Fiedler). `None` for fewer than two robots.
+pub fn algebraic_connectivity(positions: &[[f64; 2]], range_m: f64) -> Option<f64> {
+    let n = positions.len();
+    if n < 2 {
+        return None;
+    }
+    let mut laplacian = nalgebra::DMatrix::<f64>::zeros(n, n);
+    for i in 0..n {
+        for j in i + 1..n {
+            let (a, b) = (positions[i], positions[j]);
+            if (a[0] - b[0]).hypot(a[1] - b[1]) <= range_m {
+                laplacian[(i, j)] = -1.0;
+                laplacian[(j, i)] = -1.0;
+                laplacian[(i, i)] += 1.0;
+                laplacian[(j, j)] += 1.0;
+            }
+        }
+    }
+    let mut eigen: Vec<f64> = laplacian.symmetric_eigenvalues().iter().copied().collect();
+    eigen.sort_by(f64::total_cmp);
+    // Round-off around an exact 0 (a disconnected graph) is not connectivity.
+    Some(if eigen[1].abs() < 1e-9 { 0.0 } else { eigen[1] })
+}
+
+/// (time, λ₂) per truth sample, the robots' true positions, range `range_m`.
+pub fn lambda2_series(rec: &Recording, range_m: f64) -> Vec<(f64, f64)> {
+    let t0 = rec.truths.first().map_or(0, |t| t.header.stamp_ns);
+    rec.truths
+        .iter()
+        .filter_map(|t| {
+            let positions: Vec<[f64; 2]> = (0..t.len())
+                .filter_map(|j| t.robot(j).map(|r| [r.pose.x, r.pose.y]))
+                .collect();
+            let l2 = algebraic_connectivity(&positions, range_m)?;
+            Some((t.header.stamp_ns.saturating_sub(t0) as f64 * 1e-9, l2))
+        })
+        .collect()
+}
+
+/// Σ_k ‖u_k − u_{k−1}‖ over the commands, u = (v, l ω).
+pub fn total_variation(commands: &[BaseCommand], l_m: f64) -> f64 {
+    commands
+        .windows(2)
+        .map(|w| (w[1].v_mps - w[0].v_mps).hypot(l_m * (w[1].omega_radps - w[0].omega_radps)))
+        .sum()
 }
 
 /// Leader-loss events (runs without a detection lasting ≥ 0.5 s) and the
@@ -518,7 +654,7 @@ pub fn table(report: &Report) -> String {
         }
     );
     out.push_str(&format!(
-        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8}\n",
+        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8}\n",
         "robot",
         "coll",
         "min obs",
@@ -531,11 +667,12 @@ pub fn table(report: &Report) -> String {
         "conv s",
         "losses",
         "reacq s",
-        "est rmse"
+        "est rmse",
+        "TV u"
     ));
     for (name, r) in &report.robots {
         out.push_str(&format!(
-            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8}\n",
+            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8}\n",
             name,
             r.collisions,
             fmt(r.min_obstacle_distance_m, 2),
@@ -550,7 +687,11 @@ pub fn table(report: &Report) -> String {
                 .map_or_else(|| "-".to_owned(), |n| n.to_string()),
             fmt(r.max_reacquire_s, 1),
             fmt(r.estimator_rmse_m, 3),
+            fmt(r.input_total_variation, 1),
         ));
+    }
+    if let Some(l2) = report.lambda2_min {
+        out.push_str(&format!("λ₂ of the communication graph: min {l2:.3}\n"));
     }
     for m in &report.missing {
         out.push_str(&format!("note: {m}\n"));
@@ -823,5 +964,38 @@ mod tests {
                 .to_string()
                 .contains("not an MCAP file")
         );
+    }
+
+    #[test]
+    fn lambda2_is_the_fiedler_value_and_zero_when_disconnected() {
+        // A path of three robots 1 m apart: λ₂ = 1; a triangle (K₃): λ₂ = 3.
+        let path = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]];
+        assert!((algebraic_connectivity(&path, 1.5).unwrap() - 1.0).abs() < 1e-9);
+        assert!((algebraic_connectivity(&path, 2.5).unwrap() - 3.0).abs() < 1e-9);
+        // Out of range: disconnected.
+        assert_eq!(algebraic_connectivity(&path, 0.5), Some(0.0));
+        assert_eq!(algebraic_connectivity(&path[..1], 3.0), None);
+        // Table 3.1's slots with R = 3: connected.
+        let slots = [[2.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, 2.0], [0.0, -2.0]];
+        assert!(algebraic_connectivity(&slots, 3.0).unwrap() > 0.5);
+    }
+
+    #[test]
+    fn total_variation_sums_the_steps_of_u() {
+        use interfaces::msg::Header;
+        use interfaces::robot_model::BodyVelocity;
+        let c = |v: f64, w: f64| {
+            BaseCommand::new(
+                Header::new(0),
+                BodyVelocity {
+                    v_mps: v,
+                    omega_radps: w,
+                },
+            )
+        };
+        let cmds = [c(0.0, 0.0), c(0.3, 0.4), c(0.3, 0.4), c(0.0, 0.0)];
+        assert!((total_variation(&cmds, 1.0) - 1.0).abs() < 1e-12);
+        assert!((total_variation(&cmds, 0.5) - 2.0 * 0.3f64.hypot(0.2)).abs() < 1e-12);
+        assert_eq!(total_variation(&cmds[..1], 1.0), 0.0);
     }
 }

@@ -6,7 +6,10 @@
 //!   (5.21) in the safe region and the multi-objective law (5.31) near obstacles
 //!   and neighbours;
 //! - `path` ([`path`]): a leader drives a waypoint path with (4.11, 4.12) and the
-//!   obstacle avoidance of Algorithm 4.1.
+//!   obstacle avoidance of Algorithm 4.1;
+//! - `virtual_structure` (chapter 3, [`virtual_structure`]): each robot tracks its
+//!   slot of a virtual leader's rigid structure with (3.11)–(3.13), avoiding
+//!   obstacles and neighbours and keeping its desired links.
 //!
 //! Libraries the other chapters share: [`constraints`] (the bounded constraint
 //! functions and potential of ALGORITHMS §2) and [`flexibility`] (Theorems 5.1 and
@@ -20,6 +23,9 @@ pub mod node;
 pub mod obstacle;
 pub mod params;
 pub mod path;
+pub mod virtual_structure;
 
 pub use node::{ControllerError, run};
-pub use params::{ControllerParams, FlexibleParams, ParamsError, PathParams, StrategyKind};
+pub use params::{
+    ControllerParams, FlexibleParams, ParamsError, PathParams, StrategyKind, VirtualStructureParams,
+};

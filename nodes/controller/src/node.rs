@@ -4,8 +4,13 @@
 //! - `flexible`: triggered by `{r}/reference`; reads `{r}/leader_estimate`,
 //!   `{r}/scan` and `{r}/base` (published before the reference of the same tick).
 //! - `path`: triggered by `sim/clock`; reads `{r}/pose` and `{r}/scan`.
+//! - `virtual_structure`: triggered by `sim/clock`; reads `{r}/pose`,
+//!   `fleet/reference`, `{r}/scan` and every other formation robot's
+//!   `fleet/{n}/pose`, and re-publishes its own `{r}/pose` as `fleet/{r}/pose`
+//!   (first thing in the tick, before waiting on the neighbours', so that in
+//!   lockstep no two controllers wait on each other).
 //!
-//! Both publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
+//! All publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
 //! trigger's time t_k (the simulator matches the command's stamp exactly; the
 //! status goes first so that it is recorded before the simulator's next step).
 //! Every input is judged on stamps: missing, or older than `input_timeout_s`
@@ -20,8 +25,8 @@
 use std::time::Duration;
 
 use interfaces::msg::{
-    BaseCommand, BaseState, ControlStatus, Header, LaserScan, LocalisationPose, Message,
-    RelativePoseEstimate, StopReason, Strategy,
+    BaseCommand, BaseState, ControlStatus, FormationReference, Header, LaserScan, LocalisationPose,
+    Message, RelativePoseEstimate, StopReason, Strategy,
 };
 use interfaces::robot_model::{BodyVelocity, VelocityLimits};
 use interfaces::runtime::{
@@ -33,6 +38,7 @@ use interfaces::topic::names;
 use crate::flexible::{FlexibleController, Law, ReferenceInput};
 use crate::obstacle::{Mask, mount_from_params, nearest_point};
 use crate::params::{ControllerParams, ParamsError, StrategyKind};
+use crate::virtual_structure::{FormationInput, Neighbour};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerError {
@@ -56,6 +62,7 @@ pub fn run(
     match params.strategy {
         StrategyKind::Flexible => run_flexible(rt, params, placement),
         StrategyKind::Path => run_path(rt, params, placement),
+        StrategyKind::VirtualStructure => run_virtual_structure(rt, params, placement),
     }
 }
 
@@ -375,11 +382,7 @@ fn run_path(
                     let t = tick.header.stamp_ns;
                     rt.clock().observe(t);
                     // Ts for the virtual target: the tick's period, else the stamp step.
-                    let dt_s = match (tick.period_ns, last_tick_ns) {
-                        (p, _) if p > 0 => p as f64 * 1e-9,
-                        (_, Some(prev)) if t > prev => (t - prev) as f64 * 1e-9,
-                        _ => 0.0,
-                    };
+                    let dt_s = tick_period_s(&tick, last_tick_ns);
                     last_tick_ns = Some(t);
                     let p = pose_in.sample(&pose, t, lockstep)?.copied();
                     let mut status = out.status(t);
@@ -402,6 +405,186 @@ fn run_path(
                     if step.finished {
                         // The path is done: stand (the plan says stop).
                         out.stop(t, StopReason::Commanded, status)?;
+                    } else if !finite(step.velocity) {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                    } else {
+                        out.send(t, step.velocity, status)?;
+                    }
+                }
+                Wake::DeadlineMissed(_) => {
+                    let now = rt.now_ns();
+                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                }
+                Wake::Interval => {}
+            }
+            Ok::<_, RuntimeError>(Flow::Continue)
+        })
+        .map_err(loop_error)?;
+    final_stop(rt, &mut out);
+    Ok(exit)
+}
+
+/// The period of `tick` (its own, else the stamp step since `last`), s.
+fn tick_period_s(tick: &interfaces::msg::Tick, last_ns: Option<u64>) -> f64 {
+    let t = tick.header.stamp_ns;
+    match (tick.period_ns, last_ns) {
+        (p, _) if p > 0 => p as f64 * 1e-9,
+        (_, Some(prev)) if t > prev => (t - prev) as f64 * 1e-9,
+        _ => 0.0,
+    }
+}
+
+fn run_virtual_structure(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    let vp = params
+        .virtual_structure
+        .clone()
+        .ok_or(ParamsError::MissingVirtualStructure)?;
+    let config = vp.config()?;
+    let formation = vp.formation()?;
+    let robot = placement.robot.name.as_str();
+    let me = formation.index(robot).ok_or_else(|| ParamsError::Invalid {
+        key: "virtual_structure.slots",
+        reason: format!("{robot}, the robot of this controller, has no slot"),
+    })?;
+    let slot = formation.slots[me];
+    let clock = rt.subscribe(&names::CLOCK.name())?;
+    let pose = rt.subscribe(&names::POSE.of(robot))?;
+    let reference = rt.subscribe(&names::FLEET_REFERENCE.name())?;
+    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    // The other robots of the formation, in name order, with whether they are
+    // desired links of this one.
+    let others: Vec<(usize, bool)> = (0..formation.robots.len())
+        .filter(|&j| j != me)
+        .map(|j| (j, formation.linked(me, j)))
+        .collect();
+    let mut fleet_in = Vec::with_capacity(others.len());
+    for &(j, _) in &others {
+        fleet_in.push(rt.subscribe(&names::FLEET_POSE.of(&formation.robots[j]))?);
+    }
+    let mut fleet_out = rt.publish(&names::FLEET_POSE.of(robot))?;
+    let mut out = Outputs::open(rt, placement, Strategy::VirtualStructure)?;
+    rt.ready();
+
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mount = mount_from_params(params.laser_mount);
+    // Every robot of the formation is taken to be as big as this one (the thesis's
+    // robots are all alike, §3.1).
+    let mask_radius = placement.robot.radius_m + vp.mask_margin_m;
+    let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
+    let mut reference_in: Sampler<FormationReference> = Sampler::new();
+    let mut neighbours_in: Vec<Sampler<LocalisationPose>> =
+        others.iter().map(|_| Sampler::new()).collect();
+    let mut neighbours: Vec<Neighbour> = Vec::with_capacity(others.len());
+    let mut masks: Vec<Mask> = Vec::with_capacity(others.len());
+    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
+    let mut last_tick_ns: Option<u64> = None;
+    let mut last_published_ns: Option<u64> = None;
+    tracing::info!(
+        "virtual-structure controller for {robot}: slot [{:.2}, {:.2}] m, links to {:?}{}",
+        slot[0],
+        slot[1],
+        others
+            .iter()
+            .filter(|(_, l)| *l)
+            .map(|(j, _)| formation.robots[*j].as_str())
+            .collect::<Vec<_>>(),
+        if vp.transition_bands {
+            ""
+        } else {
+            " (no transition bands: the Fig. 3.7 ablation)"
+        }
+    );
+
+    let lockstep = rt.mode() == Mode::Lockstep;
+    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
+    let exit = rt
+        .run_loop(spec, |wake| {
+            match wake {
+                Wake::Input(_) => {
+                    let Some(tick) = clock.latest()? else {
+                        return Ok(Flow::Continue);
+                    };
+                    let t = tick.header.stamp_ns;
+                    rt.clock().observe(t);
+                    let ts_s = tick_period_s(&tick, last_tick_ns);
+                    last_tick_ns = Some(t);
+                    let p = pose_in.sample(&pose, t, lockstep)?.copied();
+                    // Our pose for the neighbours first (each pose once), so that
+                    // nobody waits on us while we wait on them.
+                    if let Some(p) = p
+                        && last_published_ns != Some(p.header.stamp_ns)
+                    {
+                        fleet_out.publish(&p)?;
+                        last_published_ns = Some(p.header.stamp_ns);
+                    }
+                    let r = reference_in.sample(&reference, t, lockstep)?.copied();
+                    let mut status = out.status(t);
+                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+                        && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns)
+                        && fresh(t, r.map(|r| r.header.stamp_ns), timeout_ns);
+                    // Neighbours: a fresh pose makes a neighbour; a linked one
+                    // without a fresh pose is a link that cannot be kept: stop.
+                    neighbours.clear();
+                    masks.clear();
+                    let mut links_fresh = true;
+                    for ((sampler, sub), &(_, linked)) in
+                        neighbours_in.iter_mut().zip(&fleet_in).zip(&others)
+                    {
+                        let n = sampler.sample(sub, t, lockstep)?.copied();
+                        match n {
+                            Some(n)
+                                if fresh(t, Some(n.header.stamp_ns), timeout_ns)
+                                    && n.pose.is_finite() =>
+                            {
+                                neighbours.push(Neighbour {
+                                    position: n.pose.position(),
+                                    linked,
+                                });
+                            }
+                            _ => links_fresh &= !linked,
+                        }
+                    }
+                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
+                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+                    let (Some(p), Some(r), Some(scan_now), true) =
+                        (p, r, scan_now, inputs_fresh && scan_fresh && links_fresh)
+                    else {
+                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
+                        return Ok(Flow::Continue);
+                    };
+                    let inputs_finite = p.pose.is_finite()
+                        && r.pose.is_finite()
+                        && r.v_mps.is_finite()
+                        && r.omega_radps.is_finite();
+                    if !inputs_finite {
+                        out.stop(t, StopReason::NonFinite, status)?;
+                        return Ok(Flow::Continue);
+                    }
+                    // The neighbours' bodies are not obstacles: masked in the body frame.
+                    for n in &neighbours {
+                        masks.push(Mask {
+                            center: p.pose.inverse_transform_point(n.position),
+                            radius_m: mask_radius,
+                        });
+                    }
+                    let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, &masks);
+                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+                    let obstacle_g = obstacle.map(|o| p.pose.transform_point(o.position));
+                    let input = FormationInput {
+                        pose: r.pose,
+                        v_mps: r.v_mps,
+                        omega_radps: r.omega_radps,
+                    };
+                    let step = config.step(&p.pose, &input, slot, ts_s, obstacle_g, &neighbours);
+                    status.set_constraints(Some((step.constraints.g, step.constraints.w)));
+                    status.set_region(step.zone.region());
+                    if step.zone == crate::constraints::Zone::Violated {
+                        out.stop(t, StopReason::Infeasible, status)?;
                     } else if !finite(step.velocity) {
                         out.stop(t, StopReason::NonFinite, status)?;
                     } else {

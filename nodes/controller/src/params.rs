@@ -1,16 +1,20 @@
 //! The controller's parameters: one table per process, `strategy` choosing the law,
-//! and one optional sub-table per strategy (`[flexible]`, `[path]`).
+//! and one optional sub-table per strategy (`[flexible]`, `[path]`,
+//! `[virtual_structure]`).
 //!
 //! Defaults live in the `Default` impls (and [`defaults`] for the top level), nowhere
 //! else: Table 5.1 for `flexible`; Table 4.1 for the path-following and avoidance
-//! gains of `path`, except where noted.
+//! gains of `path`, except where noted; Table 3.1 for `virtual_structure`.
 
 use interfaces::robot_model::VelocityLimits;
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
-use crate::constraints::{ConstraintError, Potential, Separation};
+use crate::constraints::{Connectivity, ConstraintError, Potential, Separation};
 use crate::flexible::{FlexibleConfig, MultiObjectiveGains, TrackingGains};
 use crate::path::{AvoidanceGains, FollowingGains, Path, PathError, PathFollower};
+use crate::virtual_structure::{VirtualStructureConfig, minimum_spanning_tree};
 
 /// The control law a process runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -20,6 +24,8 @@ pub enum StrategyKind {
     Flexible,
     /// A leader driving a waypoint path, (4.11, 4.12) with Algorithm 4.1.
     Path,
+    /// Chapter 3: a slot of the virtual leader's structure, (3.11)–(3.13).
+    VirtualStructure,
 }
 
 impl StrategyKind {
@@ -27,6 +33,7 @@ impl StrategyKind {
         match self {
             StrategyKind::Flexible => "flexible",
             StrategyKind::Path => "path",
+            StrategyKind::VirtualStructure => "virtual_structure",
         }
     }
 }
@@ -63,6 +70,9 @@ pub struct ControllerParams {
     /// Parameters of `strategy = "path"` (its waypoints are required).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathParams>,
+    /// Parameters of `strategy = "virtual_structure"` (its slots are required).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub virtual_structure: Option<VirtualStructureParams>,
 }
 
 /// `[flexible]`: Table 5.1 by default.
@@ -179,6 +189,227 @@ impl Default for PathParams {
     }
 }
 
+/// `[virtual_structure]`: the formation (every robot's slot, the desired links) and
+/// the gains of (3.3)–(3.13), Table 3.1 by default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VirtualStructureParams {
+    /// ˡp_i of every robot of the formation, `{ r1 = [x, y], … }` in the virtual
+    /// leader's frame (m, x ahead, y left). The same table on every robot.
+    pub slots: BTreeMap<String, [f64; 2]>,
+    /// The desired links N_f, `[["r1", "r2"], …]`; default: a minimum spanning tree
+    /// of the slots (ties broken by robot name).
+    pub links: Option<Vec<[String; 2]>>,
+    /// κ of g(p̃) (3.12).
+    pub kappa: f64,
+    /// ζ of g(p̃) (m/s).
+    pub zeta: f64,
+    /// k_i, the gain on ∇ϕ (3.13).
+    pub k: f64,
+    /// l (m): ω = [−sin θ, cos θ]·u / l (3.11).
+    pub l_m: f64,
+    /// γ of (3.10).
+    pub gamma: f64,
+    /// α of (3.10).
+    pub alpha: f64,
+    pub r_o_m: f64,
+    pub delta_o_m: f64,
+    pub mu_o_m: f64,
+    pub r_n_m: f64,
+    pub delta_n_m: f64,
+    pub mu_n_m: f64,
+    /// R (m): robots this close can talk (N(i)) and linked ones must stay this close.
+    pub comm_range_m: f64,
+    pub delta_c_m: f64,
+    pub mu_c_m: f64,
+    /// R_s (m): obstacle points beyond are ignored; a virtual one sits here.
+    pub sensing_range_m: f64,
+    /// `false` removes the transition bands (µ_o = µ_n = µ_c = 0, W a step): the
+    /// ablation of Fig. 3.7, whose inputs chatter.
+    pub transition_bands: bool,
+    /// Laser points within a known neighbour's radius plus this (m) of its position
+    /// are not obstacles (the inter-robot constraint accounts for it).
+    pub mask_margin_m: f64,
+}
+
+impl Default for VirtualStructureParams {
+    fn default() -> Self {
+        Self {
+            slots: BTreeMap::new(),
+            links: None,
+            kappa: 5.0,
+            zeta: 0.5,
+            k: 0.5,
+            l_m: 1.0,
+            gamma: 1.0,
+            alpha: 1.0,
+            r_o_m: 0.5,
+            delta_o_m: 0.3,
+            mu_o_m: 0.2,
+            r_n_m: 0.5,
+            delta_n_m: 0.3,
+            mu_n_m: 0.2,
+            comm_range_m: 3.0,
+            delta_c_m: 0.3,
+            mu_c_m: 0.2,
+            sensing_range_m: 3.0,
+            transition_bands: true,
+            mask_margin_m: 0.2,
+        }
+    }
+}
+
+/// The formation of `[virtual_structure]`: robots in name order, their slots, and
+/// the desired links as index pairs (i < j).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Formation {
+    pub robots: Vec<String>,
+    pub slots: Vec<[f64; 2]>,
+    pub links: Vec<(usize, usize)>,
+}
+
+impl Formation {
+    pub fn index(&self, robot: &str) -> Option<usize> {
+        self.robots.iter().position(|r| r == robot)
+    }
+
+    /// The slot of `robot`.
+    pub fn slot(&self, robot: &str) -> Option<[f64; 2]> {
+        self.index(robot).map(|i| self.slots[i])
+    }
+
+    /// True if (a, b) is a desired link.
+    pub fn linked(&self, a: usize, b: usize) -> bool {
+        self.links.contains(&(a.min(b), a.max(b)))
+    }
+}
+
+impl VirtualStructureParams {
+    /// The formation: slots checked, links resolved (or the default tree), and the
+    /// link graph connected (N_f must keep the whole group connected, §3.1.5).
+    pub fn formation(&self) -> Result<Formation, ParamsError> {
+        let invalid = |reason: String| ParamsError::Invalid {
+            key: "virtual_structure.slots",
+            reason,
+        };
+        if self.slots.is_empty() {
+            return Err(invalid("at least one robot's slot is needed".to_owned()));
+        }
+        let robots: Vec<String> = self.slots.keys().cloned().collect();
+        let slots: Vec<[f64; 2]> = self.slots.values().copied().collect();
+        if let Some((name, _)) = self
+            .slots
+            .iter()
+            .find(|(_, s)| !(s[0].is_finite() && s[1].is_finite()))
+        {
+            return Err(invalid(format!("the slot of {name} is not finite")));
+        }
+        let links = match &self.links {
+            None => minimum_spanning_tree(&slots),
+            Some(given) => {
+                let mut out = Vec::with_capacity(given.len());
+                for [a, b] in given {
+                    let find = |n: &String| {
+                        robots
+                            .iter()
+                            .position(|r| r == n)
+                            .ok_or_else(|| ParamsError::Invalid {
+                                key: "virtual_structure.links",
+                                reason: format!("{n} has no slot"),
+                            })
+                    };
+                    let (i, j) = (find(a)?, find(b)?);
+                    if i == j {
+                        return Err(ParamsError::Invalid {
+                            key: "virtual_structure.links",
+                            reason: format!("{a} cannot link to itself"),
+                        });
+                    }
+                    let pair = (i.min(j), i.max(j));
+                    if !out.contains(&pair) {
+                        out.push(pair);
+                    }
+                }
+                out
+            }
+        };
+        // Connected: a walk over the links from robot 0 reaches every robot.
+        let mut reached = vec![false; robots.len()];
+        let mut stack = vec![0];
+        while let Some(i) = stack.pop() {
+            if std::mem::replace(&mut reached[i], true) {
+                continue;
+            }
+            for &(a, b) in &links {
+                if a == i && !reached[b] {
+                    stack.push(b);
+                } else if b == i && !reached[a] {
+                    stack.push(a);
+                }
+            }
+        }
+        if let Some(i) = reached.iter().position(|r| !r) {
+            return Err(ParamsError::Invalid {
+                key: "virtual_structure.links",
+                reason: format!("the links do not connect {} to the formation", robots[i]),
+            });
+        }
+        Ok(Formation {
+            robots,
+            slots,
+            links,
+        })
+    }
+
+    /// The law these parameters describe (µ = 0 everywhere without the bands).
+    pub fn config(&self) -> Result<VirtualStructureConfig, ParamsError> {
+        positive("virtual_structure.kappa", self.kappa)?;
+        positive("virtual_structure.zeta", self.zeta)?;
+        positive("virtual_structure.k", self.k)?;
+        positive("virtual_structure.l_m", self.l_m)?;
+        non_negative("virtual_structure.mask_margin_m", self.mask_margin_m)?;
+        let band = |mu: f64| if self.transition_bands { mu } else { 0.0 };
+        let constraint = |key| move |source| ParamsError::Constraint { key, source };
+        let potential = Potential::new(self.gamma, self.alpha)
+            .map_err(constraint("virtual_structure.gamma/alpha"))?;
+        let obstacle = Separation::new(self.r_o_m, self.delta_o_m, band(self.mu_o_m))
+            .map_err(constraint("virtual_structure.r_o_m/delta_o_m/mu_o_m"))?;
+        let neighbour = Separation::new(self.r_n_m, self.delta_n_m, band(self.mu_n_m))
+            .map_err(constraint("virtual_structure.r_n_m/delta_n_m/mu_n_m"))?;
+        let link = Connectivity::new(self.comm_range_m, self.delta_c_m, band(self.mu_c_m))
+            .map_err(constraint(
+                "virtual_structure.comm_range_m/delta_c_m/mu_c_m",
+            ))?;
+        // The µ of the table must be valid even when the bands are switched off.
+        if !self.transition_bands {
+            Separation::new(self.r_o_m, self.delta_o_m, self.mu_o_m)
+                .map_err(constraint("virtual_structure.r_o_m/delta_o_m/mu_o_m"))?;
+            Separation::new(self.r_n_m, self.delta_n_m, self.mu_n_m)
+                .map_err(constraint("virtual_structure.r_n_m/delta_n_m/mu_n_m"))?;
+            Connectivity::new(self.comm_range_m, self.delta_c_m, self.mu_c_m).map_err(
+                constraint("virtual_structure.comm_range_m/delta_c_m/mu_c_m"),
+            )?;
+        }
+        require(
+            self.sensing_range_m.is_finite() && self.sensing_range_m >= obstacle.free_from_m(),
+            "virtual_structure.sensing_range_m",
+            "finite and ≥ r_o_m + delta_o_m (a virtual obstacle there must have no effect)",
+            self.sensing_range_m,
+        )?;
+        Ok(VirtualStructureConfig {
+            kappa: self.kappa,
+            zeta: self.zeta,
+            k: self.k,
+            l_m: self.l_m,
+            potential,
+            obstacle,
+            neighbour,
+            link,
+            sensing_range_m: self.sensing_range_m,
+        })
+    }
+}
+
 /// Parameters that cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
@@ -198,6 +429,8 @@ pub enum ParamsError {
     },
     #[error("strategy = \"path\" needs a [path] table with its waypoints")]
     MissingPath,
+    #[error("strategy = \"virtual_structure\" needs a [virtual_structure] table with the slots")]
+    MissingVirtualStructure,
 }
 
 /// `Err` unless `ok`, naming the key and the rule.
@@ -239,28 +472,40 @@ impl ControllerParams {
             const KEYS: [&str; 3] = ["laser_mount[0]", "laser_mount[1]", "laser_mount[2]"];
             require(v.is_finite(), KEYS[i], "finite", *v)?;
         }
+        // Only the chosen strategy's table may be given.
+        let tables = [
+            ("flexible", self.flexible.is_some(), StrategyKind::Flexible),
+            ("path", self.path.is_some(), StrategyKind::Path),
+            (
+                "virtual_structure",
+                self.virtual_structure.is_some(),
+                StrategyKind::VirtualStructure,
+            ),
+        ];
+        if let Some((table, _, _)) = tables
+            .iter()
+            .find(|(_, given, kind)| *given && *kind != self.strategy)
+        {
+            return Err(ParamsError::UnusedTable {
+                strategy: self.strategy.name(),
+                table,
+            });
+        }
         match self.strategy {
-            StrategyKind::Flexible => {
-                if self.path.is_some() {
-                    return Err(ParamsError::UnusedTable {
-                        strategy: "flexible",
-                        table: "path",
-                    });
-                }
-                self.flexible_params().config().map(|_| ())
-            }
-            StrategyKind::Path => {
-                if self.flexible.is_some() {
-                    return Err(ParamsError::UnusedTable {
-                        strategy: "path",
-                        table: "flexible",
-                    });
-                }
-                self.path
+            StrategyKind::Flexible => self.flexible_params().config().map(|_| ()),
+            StrategyKind::Path => self
+                .path
+                .as_ref()
+                .ok_or(ParamsError::MissingPath)?
+                .follower()
+                .map(|_| ()),
+            StrategyKind::VirtualStructure => {
+                let vs = self
+                    .virtual_structure
                     .as_ref()
-                    .ok_or(ParamsError::MissingPath)?
-                    .follower()
-                    .map(|_| ())
+                    .ok_or(ParamsError::MissingVirtualStructure)?;
+                vs.formation()?;
+                vs.config().map(|_| ())
             }
         }
     }
@@ -516,5 +761,66 @@ mod tests {
             .validate()
             .unwrap_err();
         assert!(e.to_string().contains("flexible.zeta"), "{e}");
+    }
+
+    const TABLE_3_1: &str = "strategy = 'virtual_structure'\n[virtual_structure]\nslots = { r1 = [2.0, 0.0], r2 = [1.0, 1.0], r3 = [1.0, -1.0], r4 = [0.0, 2.0], r5 = [0.0, -2.0] }";
+
+    #[test]
+    fn a_virtual_structure_table_defaults_to_table_3_1_with_the_tree_of_its_slots() {
+        let p = parse(TABLE_3_1).unwrap();
+        p.validate().unwrap();
+        let vs = p.virtual_structure.clone().unwrap();
+        let cfg = vs.config().unwrap();
+        assert_eq!((cfg.kappa, cfg.zeta, cfg.k, cfg.l_m), (5.0, 0.5, 0.5, 1.0));
+        assert_eq!(cfg.obstacle, Separation::new(0.5, 0.3, 0.2).unwrap());
+        assert_eq!(cfg.link, Connectivity::new(3.0, 0.3, 0.2).unwrap());
+        let f = vs.formation().unwrap();
+        assert_eq!(f.robots, ["r1", "r2", "r3", "r4", "r5"]);
+        // ALGORITHMS §3: 1–2, 1–3, 2–4, 3–5.
+        let mut links = f.links.clone();
+        links.sort();
+        assert_eq!(links, vec![(0, 1), (0, 2), (1, 3), (2, 4)]);
+        assert!(f.linked(1, 0) && !f.linked(1, 2));
+        assert_eq!(f.slot("r4"), Some([0.0, 2.0]));
+        // The ablation: µ = 0 everywhere.
+        let p = parse(&format!("{TABLE_3_1}\ntransition_bands = false")).unwrap();
+        let cfg = p.virtual_structure.unwrap().config().unwrap();
+        assert_eq!(
+            (cfg.obstacle.mu_m, cfg.neighbour.mu_m, cfg.link.mu_m),
+            (0.0, 0.0, 0.0)
+        );
+        // Links given by hand replace the tree.
+        let p = parse(&format!(
+            "{TABLE_3_1}\nlinks = [['r1', 'r2'], ['r2', 'r3'], ['r3', 'r4'], ['r4', 'r5']]"
+        ))
+        .unwrap();
+        p.validate().unwrap();
+        assert_eq!(
+            p.virtual_structure.unwrap().formation().unwrap().links,
+            vec![(0, 1), (1, 2), (2, 3), (3, 4)]
+        );
+    }
+
+    #[test]
+    fn a_virtual_structure_that_cannot_run_is_refused() {
+        let cases = [
+            "strategy = 'virtual_structure'",
+            "strategy = 'virtual_structure'\n[virtual_structure]\nkappa = 5.0",
+            &format!("{TABLE_3_1}\nlinks = [['r1', 'r2']]"),
+            &format!("{TABLE_3_1}\nlinks = [['r1', 'r9'], ['r2', 'r3']]"),
+            &format!("{TABLE_3_1}\nlinks = [['r1', 'r1']]"),
+            &format!("{TABLE_3_1}\nzeta = 0.0"),
+            &format!("{TABLE_3_1}\nmu_c_m = 0.4"),
+            &format!("{TABLE_3_1}\nmu_c_m = 0.4\ntransition_bands = false"),
+            &format!("{TABLE_3_1}\ncomm_range_m = 0.2"),
+            &format!("{TABLE_3_1}\nsensing_range_m = 0.7"),
+            "strategy = 'virtual_structure'\n[virtual_structure]\nslots = { r1 = [nan, 0.0] }",
+            "strategy = 'flexible'\n[virtual_structure]\nslots = { r1 = [0.0, 0.0] }",
+        ];
+        for text in cases {
+            let p = parse(text).unwrap();
+            assert!(p.validate().is_err(), "accepted: {text}");
+        }
+        assert!(parse(&format!("{TABLE_3_1}\nkapa = 5.0")).is_err());
     }
 }
