@@ -699,7 +699,8 @@ pub fn table(report: &Report) -> String {
     out
 }
 
-/// Writes paths.svg, formation_error.svg, distances.svg and inputs.svg into `dir`.
+/// Writes paths.svg, formation_error.svg, distances.svg and inputs.svg into `dir`
+/// (and lambda2.svg for a virtual structure).
 pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
     use svg::{Series, Shape};
     std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
@@ -781,6 +782,35 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
             name: (*name).clone(),
             points,
         });
+    }
+    // Chapter 3: the tracking error to each slot of the virtual structure.
+    let structure = rec.manifest.as_ref().and_then(virtual_structure);
+    if let Some(structure) = &structure {
+        for (i, name) in names.iter().enumerate() {
+            if let Some(slot) = structure.slots.get(*name) {
+                let points = tracking_samples(rec, scene.as_ref(), i, *slot, &time)
+                    .into_iter()
+                    .map(|(t, e, _)| (t, e))
+                    .collect();
+                errors.push(Series {
+                    name: (*name).clone(),
+                    points,
+                });
+            }
+        }
+        write(
+            "lambda2.svg",
+            svg::line_plot(
+                "connectivity: λ₂ of the communication graph (Fig. 3.5(e))",
+                "t (s)",
+                "λ₂",
+                &[Series {
+                    name: "λ₂".to_owned(),
+                    points: lambda2_series(rec, structure.comm_range_m),
+                }],
+                &[(0.0, "0")],
+            ),
+        )?;
     }
     write(
         "formation_error.svg",

@@ -118,6 +118,26 @@ impl Outputs {
         Ok(())
     }
 
+    /// Sends `velocity`, or a stop if it is not finite.
+    fn send_finite(
+        &mut self,
+        stamp_ns: u64,
+        velocity: BodyVelocity,
+        status: ControlStatus,
+    ) -> Result<(), RuntimeError> {
+        if finite(velocity) {
+            self.send(stamp_ns, velocity, status)
+        } else {
+            self.stop(stamp_ns, StopReason::NonFinite, status)
+        }
+    }
+
+    /// Real time only: the trigger went silent; a stop stamped now.
+    fn stop_silent(&mut self, rt: &Runtime) -> Result<(), RuntimeError> {
+        let now = rt.now_ns();
+        self.stop(now, StopReason::InputDeadlineMissed, self.status(now))
+    }
+
     /// A stop for `reason`, with whatever `status` already says.
     fn stop(
         &mut self,
@@ -405,16 +425,11 @@ fn run_path(
                     if step.finished {
                         // The path is done: stand (the plan says stop).
                         out.stop(t, StopReason::Commanded, status)?;
-                    } else if !finite(step.velocity) {
-                        out.stop(t, StopReason::NonFinite, status)?;
                     } else {
-                        out.send(t, step.velocity, status)?;
+                        out.send_finite(t, step.velocity, status)?;
                     }
                 }
-                Wake::DeadlineMissed(_) => {
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
-                }
+                Wake::DeadlineMissed(_) => out.stop_silent(rt)?,
                 Wake::Interval => {}
             }
             Ok::<_, RuntimeError>(Flow::Continue)
@@ -585,16 +600,11 @@ fn run_virtual_structure(
                     status.set_region(step.zone.region());
                     if step.zone == crate::constraints::Zone::Violated {
                         out.stop(t, StopReason::Infeasible, status)?;
-                    } else if !finite(step.velocity) {
-                        out.stop(t, StopReason::NonFinite, status)?;
                     } else {
-                        out.send(t, step.velocity, status)?;
+                        out.send_finite(t, step.velocity, status)?;
                     }
                 }
-                Wake::DeadlineMissed(_) => {
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
-                }
+                Wake::DeadlineMissed(_) => out.stop_silent(rt)?,
                 Wake::Interval => {}
             }
             Ok::<_, RuntimeError>(Flow::Continue)

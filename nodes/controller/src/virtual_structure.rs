@@ -543,4 +543,52 @@ mod tests {
             assert_eq!(c.w == 1.0, d >= 0.8);
         }
     }
+
+    #[test]
+    fn a_seeded_sweep_visits_every_region_within_its_bound() {
+        // The property test above samples widely; this sweep makes sure each
+        // region is actually met (and bounded) with seeded configurations.
+        let cfg = table_3_1(true);
+        let mut seen = [0usize; 4];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = |lo: f64, hi: f64| {
+            // xorshift64*: deterministic.
+            state ^= state >> 12;
+            state ^= state << 25;
+            state ^= state >> 27;
+            let x = (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64;
+            lo + (hi - lo) * x
+        };
+        for _ in 0..20_000 {
+            let pose = Pose2::new(0.0, 0.0, uniform(-3.2, 3.2));
+            let angle = uniform(-3.2, 3.2);
+            let d = uniform(0.45, 1.0);
+            let obstacle = Some([d * angle.cos(), d * angle.sin()]);
+            let k = uniform(0.45, 3.1);
+            let b = uniform(-3.2, 3.2);
+            let neighbours = [Neighbour {
+                position: [k * b.cos(), k * b.sin()],
+                linked: uniform(0.0, 1.0) < 0.5,
+            }];
+            let reference = FormationInput {
+                pose: Pose2::new(uniform(-1.0, 1.0), uniform(-1.0, 1.0), uniform(-3.2, 3.2)),
+                v_mps: 0.5,
+                omega_radps: 0.01,
+            };
+            let step = cfg.step(&pose, &reference, SLOTS[0], 0.0333, obstacle, &neighbours);
+            let u = norm(step.u);
+            assert!(u <= cfg.input_bound(&step) + 1e-9);
+            let i = match step.zone {
+                Zone::Safe => 0,
+                Zone::Transition => 1,
+                Zone::Dangerous => {
+                    assert!(u <= cfg.dangerous_bound(step.neighbours, step.links) + 1e-9);
+                    2
+                }
+                Zone::Violated => 3,
+            };
+            seen[i] += 1;
+        }
+        assert!(seen.iter().all(|&n| n > 100), "regions visited: {seen:?}");
+    }
 }

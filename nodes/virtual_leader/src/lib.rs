@@ -129,8 +129,8 @@ mod tests {
         // v = 0.5 + 0.1 sin(0.1 t), ω = 0.01 cos(0.1 t).
         for t in [0.0, 3.0, 15.7, 42.0, 60.0] {
             let u = prof.at(t);
-            assert!((u.v_mps - (0.5 + 0.1 * (0.1 * t as f64).sin())).abs() < 1e-12);
-            assert!((u.omega_radps - 0.01 * (0.1 * t as f64).cos()).abs() < 1e-12);
+            assert!((u.v_mps - (0.5 + 0.1 * (0.1 * t).sin())).abs() < 1e-12);
+            assert!((u.omega_radps - 0.01 * (0.1 * t).cos()).abs() < 1e-12);
         }
         assert_eq!(p.start_pose(), Pose2::new(0.0, 0.0, FRAC_PI_2));
     }
