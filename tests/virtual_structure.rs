@@ -208,3 +208,61 @@ fn table_3_1_keeps_the_structure_safely_and_its_bands_stop_the_chattering() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// DESIGN §3, stale input means stop: robot r5's controller never runs, so r3,
+/// whose desired link r3–r5 can no longer be checked, stands still; r1, linked
+/// to r2 and r3 only, goes on (and so do the others).
+#[test]
+fn a_silent_linked_neighbour_stops_its_robot_and_no_other() {
+    let domain = unique_domain("table31-silent");
+    let dir = dir();
+    let path = dir.join("silent.mcap");
+    let manifest = support::repo().join("launch/sim/virtual_structure.toml");
+    let record = path.display().to_string();
+    let mut stack = LaunchedStack::launch(
+        &manifest,
+        &domain,
+        &[
+            "--record",
+            &record,
+            "--set",
+            "duration_s=4.0",
+            "--set",
+            "process.r5-controller.enabled=false",
+            "--set",
+            "process.sim.params.controlled=['r1', 'r2', 'r3', 'r4']",
+        ],
+    );
+    let status = stack
+        .wait_exit(RUN_TIMEOUT)
+        .expect("the run did not finish");
+    assert!(status.success(), "{:#?}", stack.log);
+    let recording = report::read(&path).unwrap();
+    let moving = |robot: &str| {
+        recording.commands[robot]
+            .iter()
+            .filter(|c| c.v_mps != 0.0 || c.omega_radps != 0.0)
+            .count()
+    };
+    assert!(
+        recording.commands["r3"].len() >= 115,
+        "r3 sent {} commands",
+        recording.commands["r3"].len()
+    );
+    assert_eq!(moving("r3"), 0, "r3 moved without its link to r5");
+    for robot in ["r1", "r2", "r4"] {
+        assert!(
+            moving(robot) >= 115,
+            "{robot} moved in only {} ticks",
+            moving(robot)
+        );
+    }
+    assert!(!recording.commands.contains_key("r5"));
+    assert!(
+        stack
+            .log
+            .iter()
+            .any(|l| l.contains("[r3-controller]") && l.contains("InputDeadlineMissed")),
+        "r3 did not say why it stopped"
+    );
+}

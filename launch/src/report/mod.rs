@@ -774,28 +774,16 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
         ) else {
             continue;
         };
-        let points = formation_samples(rec, scene.as_ref(), i, li, *slot, &time)
-            .into_iter()
-            .map(|(t, e, _)| (t, e))
-            .collect();
-        errors.push(Series {
-            name: (*name).clone(),
-            points,
-        });
+        let samples = formation_samples(rec, scene.as_ref(), i, li, *slot, &time);
+        errors.push(error_series(name, &samples));
     }
     // Chapter 3: the tracking error to each slot of the virtual structure.
     let structure = rec.manifest.as_ref().and_then(virtual_structure);
     if let Some(structure) = &structure {
         for (i, name) in names.iter().enumerate() {
             if let Some(slot) = structure.slots.get(*name) {
-                let points = tracking_samples(rec, scene.as_ref(), i, *slot, &time)
-                    .into_iter()
-                    .map(|(t, e, _)| (t, e))
-                    .collect();
-                errors.push(Series {
-                    name: (*name).clone(),
-                    points,
-                });
+                let samples = tracking_samples(rec, scene.as_ref(), i, *slot, &time);
+                errors.push(error_series(name, &samples));
             }
         }
         write(
@@ -894,6 +882,14 @@ pub fn plots(rec: &Recording, report: &Report, dir: &Path) -> Result<Vec<PathBuf
         ),
     )?;
     Ok(written)
+}
+
+/// A robot's (time, error) curve from (time, error, free) samples.
+fn error_series(name: &str, samples: &[(f64, f64, bool)]) -> svg::Series {
+    svg::Series {
+        name: name.to_owned(),
+        points: samples.iter().map(|&(t, e, _)| (t, e)).collect(),
+    }
 }
 
 fn rect(center: [f64; 2], half: [f64; 2], yaw: f64) -> Vec<[f64; 2]> {

@@ -550,7 +550,10 @@ fn run_virtual_structure(
                     for ((sampler, sub), &(_, linked)) in
                         neighbours_in.iter_mut().zip(&fleet_in).zip(&others)
                     {
-                        let n = sampler.sample(sub, t, lockstep)?.copied();
+                        // A neighbour without a running controller (no publisher)
+                        // is not waited for: it is simply stale.
+                        let wait = lockstep && sub.port_counts().0 > 0;
+                        let n = sampler.sample(sub, t, wait)?.copied();
                         match n {
                             Some(n)
                                 if fresh(t, Some(n.header.stamp_ns), timeout_ns)
