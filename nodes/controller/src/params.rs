@@ -361,6 +361,45 @@ impl VirtualStructureParams {
         })
     }
 
+    /// A formation that cannot sit in its own safe region (Definition 3.3): two
+    /// slots inside each other's inter-robot buffer, or a desired link longer
+    /// than R − δ_c in the slots themselves.
+    pub fn warnings(&self) -> Vec<String> {
+        let Ok(f) = self.formation() else {
+            return Vec::new();
+        };
+        let dist = |i: usize, j: usize| {
+            let (a, b) = (f.slots[i], f.slots[j]);
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        };
+        let mut out = Vec::new();
+        let buffer = self.r_n_m + self.delta_n_m;
+        for i in 0..f.robots.len() {
+            for j in i + 1..f.robots.len() {
+                if dist(i, j) < buffer {
+                    out.push(format!(
+                        "the slots of {} and {} are {:.2} m apart, inside r_n + δ_n = {buffer:.2} m: they are never both in the safe region",
+                        f.robots[i],
+                        f.robots[j],
+                        dist(i, j)
+                    ));
+                }
+            }
+        }
+        let reach = self.comm_range_m - self.delta_c_m;
+        for &(i, j) in &f.links {
+            if dist(i, j) > reach {
+                out.push(format!(
+                    "the link {}–{} is {:.2} m long in the slots, beyond R − δ_c = {reach:.2} m: the formation strains it",
+                    f.robots[i],
+                    f.robots[j],
+                    dist(i, j)
+                ));
+            }
+        }
+        out
+    }
+
     /// The law these parameters describe (µ = 0 everywhere without the bands).
     pub fn config(&self) -> Result<VirtualStructureConfig, ParamsError> {
         positive("virtual_structure.kappa", self.kappa)?;
@@ -518,8 +557,9 @@ impl ControllerParams {
     /// Conditions of the thesis that depend on the robot's limits: broken ones are
     /// warnings, not errors (ALGORITHMS §4: warn, do not reject, and saturate).
     pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
-        match (&self.strategy, &self.path) {
-            (StrategyKind::Path, Some(p)) => p.warnings(limits),
+        match (&self.strategy, &self.path, &self.virtual_structure) {
+            (StrategyKind::Path, Some(p), _) => p.warnings(limits),
+            (StrategyKind::VirtualStructure, _, Some(vs)) => vs.warnings(),
             _ => Vec::new(),
         }
     }
@@ -799,6 +839,22 @@ mod tests {
             p.virtual_structure.unwrap().formation().unwrap().links,
             vec![(0, 1), (1, 2), (2, 3), (3, 4)]
         );
+    }
+
+    #[test]
+    fn a_formation_outside_its_own_safe_region_is_warned_about() {
+        let p = parse(TABLE_3_1).unwrap();
+        assert!(p.warnings(&p3at()).is_empty(), "{:?}", p.warnings(&p3at()));
+        // r_n + δ_n = 1.5 m > √2: r1–r2, r1–r3, r2–r4, r3–r5 too close.
+        let p = parse(&format!("{TABLE_3_1}\nr_n_m = 1.2")).unwrap();
+        assert_eq!(p.warnings(&p3at()).len(), 4, "{:?}", p.warnings(&p3at()));
+        // A hand-made link across the formation: r4–r5 is 4 m > R − δ_c.
+        let p = parse(&format!(
+            "{TABLE_3_1}\nlinks = [['r1', 'r2'], ['r1', 'r3'], ['r2', 'r4'], ['r4', 'r5']]"
+        ))
+        .unwrap();
+        let w = p.warnings(&p3at());
+        assert!(w.len() == 1 && w[0].contains("r4–r5"), "{w:?}");
     }
 
     #[test]
