@@ -3,7 +3,7 @@
 //! recorder as separate processes in lockstep; asserted on the recording
 //! (ALGORITHMS §6, chapter 3). The Fig. 3.7 ablation
 //! (`virtual_structure_no_bands.toml`) runs beside it in a domain of its own, so
-//! the two cost the wall time of one.
+//! the two cost the wall time of one; Table 3.1 runs twice, for determinism.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -112,7 +112,20 @@ const RECOVERY_S: f64 = 8.0;
 fn table_3_1_keeps_the_structure_safely_and_its_bands_stop_the_chattering() {
     let dir = dir();
     let (with, without) = std::thread::scope(|s| {
-        let with = s.spawn(|| run("virtual_structure.toml", &dir.join("bands.mcap")));
+        let with = s.spawn(|| {
+            // Twice, for determinism: the same seed and manifest record the same
+            // bytes, although every controller now also waits, by stamp, on the
+            // others' fleet poses.
+            let path = dir.join("bands.mcap");
+            let first = run("virtual_structure.toml", &path);
+            let bytes = std::fs::read(&path).unwrap();
+            run("virtual_structure.toml", &path);
+            assert!(
+                bytes == std::fs::read(&path).unwrap(),
+                "two runs of Table 3.1 with seed 1 recorded different bytes"
+            );
+            first
+        });
         let without = s.spawn(|| {
             run(
                 "virtual_structure_no_bands.toml",
