@@ -219,6 +219,19 @@ fn table_3_1_keeps_the_structure_safely_and_its_bands_stop_the_chattering() {
         ratio > 1.1,
         "without transition bands TV(u) = {chatter:.1}, with them {smooth:.1}"
     );
+    // r1 meets the first obstacle first: without the bands its input jumps
+    // between tracking and (almost) nothing at the buffer's edge.
+    let r1 = |r: &Report| r.robots["r1"].input_total_variation.unwrap();
+    let r1_ratio = r1(&ablation) / r1(&report);
+    eprintln!(
+        "Fig. 3.7 ablation: r1's TV(u) {:.1} without bands vs {:.1} with them: ratio {r1_ratio:.2}",
+        r1(&ablation),
+        r1(&report)
+    );
+    assert!(
+        r1_ratio > 2.0,
+        "r1 chatters only {r1_ratio:.2} times as much"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
