@@ -17,6 +17,7 @@ mod record;
 mod scenario;
 mod sim;
 mod spine;
+mod virtual_structure;
 mod zed;
 
 #[global_allocator]

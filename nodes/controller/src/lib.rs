@@ -9,7 +9,10 @@
 //!   obstacle avoidance of Algorithm 4.1;
 //! - `leader_follower` (chapter 4, [`leader_follower`]): a follower keeps its leader
 //!   at (ρ_d, α_d) from camera detections with (4.7)–(4.9), Algorithm 4.1 on top,
-//!   and Algorithm 4.2 when the leader is lost.
+//!   and Algorithm 4.2 when the leader is lost;
+//! - `virtual_structure` (chapter 3, [`virtual_structure`]): each robot tracks its
+//!   slot of a virtual leader's rigid structure with (3.11)–(3.13), avoiding
+//!   obstacles and neighbours and keeping its desired links.
 //!
 //! Libraries the other chapters share: [`constraints`] (the bounded constraint
 //! functions and potential of ALGORITHMS §2) and [`flexibility`] (Theorems 5.1 and
@@ -24,8 +27,10 @@ pub mod node;
 pub mod obstacle;
 pub mod params;
 pub mod path;
+pub mod virtual_structure;
 
 pub use node::{ControllerError, run};
 pub use params::{
     ControllerParams, FlexibleParams, LeaderFollowerParams, ParamsError, PathParams, StrategyKind,
+    VirtualStructureParams,
 };

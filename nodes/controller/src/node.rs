@@ -7,8 +7,13 @@
 //! - `leader_follower`: triggered by `sim/clock`; reads `{r}/base` (wheel odometry),
 //!   `{r}/scan` and `{r}/leader_detection`. A missing or empty detection is not
 //!   stale input but a lost leader (Algorithm 4.2); stale odometry or laser stops.
+//! - `virtual_structure`: triggered by `sim/clock`; reads `{r}/pose`,
+//!   `fleet/reference`, `{r}/scan` and every other formation robot's
+//!   `fleet/{n}/pose`, and re-publishes its own `{r}/pose` as `fleet/{r}/pose`
+//!   (first thing in the tick, before waiting on the neighbours', so that in
+//!   lockstep no two controllers wait on each other).
 //!
-//! Both publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
+//! All publish `{r}/control_status`, then `{r}/cmd`, each stamped with the
 //! trigger's time t_k (the simulator matches the command's stamp exactly; the
 //! status goes first so that it is recorded before the simulator's next step).
 //! Every input is judged on stamps: missing, or older than `input_timeout_s`
@@ -23,8 +28,8 @@
 use std::time::Duration;
 
 use interfaces::msg::{
-    BaseCommand, BaseState, ControlStatus, Header, LaserScan, LeaderDetection, LocalisationPose,
-    Message, RelativePoseEstimate, StopReason, Strategy, Tick,
+    BaseCommand, BaseState, ControlStatus, FormationReference, Header, LaserScan, LeaderDetection,
+    LocalisationPose, Message, RelativePoseEstimate, StopReason, Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, VelocityLimits};
 use interfaces::runtime::{
@@ -37,6 +42,7 @@ use crate::flexible::{FlexibleController, Law, ReferenceInput};
 use crate::leader_follower::{self, LeaderFollower, Phase};
 use crate::obstacle::{Mask, mount_from_params, nearest_point};
 use crate::params::{ControllerParams, ParamsError, StrategyKind};
+use crate::virtual_structure::{FormationInput, Neighbour};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerError {
@@ -61,6 +67,7 @@ pub fn run(
         StrategyKind::Flexible => run_flexible(rt, params, placement),
         StrategyKind::Path => run_path(rt, params, placement),
         StrategyKind::LeaderFollower => run_leader_follower(rt, params, placement),
+        StrategyKind::VirtualStructure => run_virtual_structure(rt, params, placement),
     }
 }
 
@@ -114,6 +121,26 @@ impl Outputs {
         self.cmd
             .publish(&BaseCommand::new(Header::new(stamp_ns), command))?;
         Ok(())
+    }
+
+    /// Sends `velocity`, or a stop if it is not finite.
+    fn send_finite(
+        &mut self,
+        stamp_ns: u64,
+        velocity: BodyVelocity,
+        status: ControlStatus,
+    ) -> Result<(), RuntimeError> {
+        if finite(velocity) {
+            self.send(stamp_ns, velocity, status)
+        } else {
+            self.stop(stamp_ns, StopReason::NonFinite, status)
+        }
+    }
+
+    /// Real time only: the trigger went silent; a stop stamped now.
+    fn stop_silent(&mut self, rt: &Runtime) -> Result<(), RuntimeError> {
+        let now = rt.now_ns();
+        self.stop(now, StopReason::InputDeadlineMissed, self.status(now))
     }
 
     /// A stop for `reason`, with whatever `status` already says.
@@ -340,31 +367,32 @@ fn run_flexible(
     Ok(exit)
 }
 
-/// Runs `on_tick` for every `sim/clock` tick (its time observed first) until a
-/// signal or shutdown; in real time a silent clock stops the robot at each
-/// deadline, and a last stop is sent on the way out (the `path` and
-/// `leader_follower` strategies).
+/// Runs `on_tick` for every `sim/clock` tick (its time observed first), with Ts
+/// of the tick ([`tick_dt_s`]), until a signal or shutdown; in real time a silent
+/// clock stops the robot at each deadline, and a last stop is sent on the way out
+/// (the `path`, `leader_follower` and `virtual_structure` strategies).
 fn on_clock_ticks(
     rt: &Runtime,
     clock: &Subscription<Tick>,
     timeout: Duration,
     out: &mut Outputs,
-    mut on_tick: impl FnMut(&mut Outputs, Tick) -> Result<(), RuntimeError>,
+    mut on_tick: impl FnMut(&mut Outputs, Tick, f64) -> Result<(), RuntimeError>,
 ) -> Result<LoopExit, ControllerError> {
+    let mut last_tick_ns: Option<u64> = None;
     let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
     let exit = rt
         .run_loop(spec, |wake| {
             match wake {
                 Wake::Input(_) => {
                     if let Some(tick) = clock.latest()? {
-                        rt.clock().observe(tick.header.stamp_ns);
-                        on_tick(out, tick)?;
+                        let t = tick.header.stamp_ns;
+                        rt.clock().observe(t);
+                        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
+                        last_tick_ns = Some(t);
+                        on_tick(out, tick, dt_s)?;
                     }
                 }
-                Wake::DeadlineMissed(_) => {
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
-                }
+                Wake::DeadlineMissed(_) => out.stop_silent(rt)?,
                 Wake::Interval => {}
             }
             Ok::<_, RuntimeError>(Flow::Continue)
@@ -410,7 +438,6 @@ fn run_leader_follower(
     let mut base_in: Sampler<BaseState> = Sampler::new();
     let mut detection_in: Sampler<LeaderDetection> = Sampler::new();
     let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
-    let mut last_tick_ns: Option<u64> = None;
     // The stamp of the newest detection handed to the law: each is used once.
     let mut used_detection_ns: Option<u64> = None;
     let mut phase = Phase::Waiting;
@@ -427,10 +454,8 @@ fn run_leader_follower(
     );
 
     let lockstep = rt.mode() == Mode::Lockstep;
-    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick| {
+    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, dt_s| {
         let t = tick.header.stamp_ns;
-        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
-        last_tick_ns = Some(t);
         let b = base_in.sample(&base, t, lockstep)?.copied();
         // Not waited for: a camera frame is not due every tick, and the
         // simulator publishes it before the tick in lockstep.
@@ -487,10 +512,8 @@ fn run_leader_follower(
         }
         if step.phase == Phase::Lost {
             out.stop(t, StopReason::LeaderLost, status)?;
-        } else if !finite(step.velocity) {
-            out.stop(t, StopReason::NonFinite, status)?;
         } else {
-            out.send(t, step.velocity, status)?;
+            out.send_finite(t, step.velocity, status)?;
         }
         Ok(())
     })
@@ -524,7 +547,6 @@ fn run_path(
     let omega_max = placement.robot.limits.omega_max_radps;
     let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
     let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
-    let mut last_tick_ns: Option<u64> = None;
     tracing::info!(
         "path controller for {robot}: {:.1} m at {} m/s through {} waypoints",
         follower.path().length(),
@@ -533,10 +555,8 @@ fn run_path(
     );
 
     let lockstep = rt.mode() == Mode::Lockstep;
-    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick| {
+    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, dt_s| {
         let t = tick.header.stamp_ns;
-        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
-        last_tick_ns = Some(t);
         let p = pose_in.sample(&pose, t, lockstep)?.copied();
         let mut status = out.status(t);
         let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
@@ -557,10 +577,153 @@ fn run_path(
         if step.finished {
             // The path is done: stand (the plan says stop).
             out.stop(t, StopReason::Commanded, status)?;
-        } else if !finite(step.velocity) {
-            out.stop(t, StopReason::NonFinite, status)?;
         } else {
-            out.send(t, step.velocity, status)?;
+            out.send_finite(t, step.velocity, status)?;
+        }
+        Ok(())
+    })
+}
+
+fn run_virtual_structure(
+    rt: &Runtime,
+    params: &ControllerParams,
+    placement: &Placement,
+) -> Result<LoopExit, ControllerError> {
+    let vp = params
+        .virtual_structure
+        .clone()
+        .ok_or(ParamsError::MissingVirtualStructure)?;
+    let config = vp.config()?;
+    let formation = vp.formation()?;
+    let robot = placement.robot.name.as_str();
+    let me = formation.index(robot).ok_or_else(|| ParamsError::Invalid {
+        key: "virtual_structure.slots",
+        reason: format!("{robot}, the robot of this controller, has no slot"),
+    })?;
+    let slot = formation.slots[me];
+    let clock = rt.subscribe(&names::CLOCK.name())?;
+    let pose = rt.subscribe(&names::POSE.of(robot))?;
+    let reference = rt.subscribe(&names::FLEET_REFERENCE.name())?;
+    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    // The other robots of the formation, in name order, with whether they are
+    // desired links of this one.
+    let others: Vec<(usize, bool)> = (0..formation.robots.len())
+        .filter(|&j| j != me)
+        .map(|j| (j, formation.linked(me, j)))
+        .collect();
+    let mut fleet_in = Vec::with_capacity(others.len());
+    for &(j, _) in &others {
+        fleet_in.push(rt.subscribe(&names::FLEET_POSE.of(&formation.robots[j]))?);
+    }
+    let mut fleet_out = rt.publish(&names::FLEET_POSE.of(robot))?;
+    let mut out = Outputs::open(rt, placement, Strategy::VirtualStructure)?;
+    rt.ready();
+
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mount = mount_from_params(params.laser_mount);
+    // Every robot of the formation is taken to be as big as this one (the thesis's
+    // robots are all alike, §3.1).
+    let mask_radius = placement.robot.radius_m + vp.mask_margin_m;
+    let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
+    let mut reference_in: Sampler<FormationReference> = Sampler::new();
+    let mut neighbours_in: Vec<Sampler<LocalisationPose>> =
+        others.iter().map(|_| Sampler::new()).collect();
+    let mut neighbours: Vec<Neighbour> = Vec::with_capacity(others.len());
+    let mut masks: Vec<Mask> = Vec::with_capacity(others.len());
+    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
+    let mut last_published_ns: Option<u64> = None;
+    tracing::info!(
+        "virtual-structure controller for {robot}: slot [{:.2}, {:.2}] m, links to {:?}{}",
+        slot[0],
+        slot[1],
+        others
+            .iter()
+            .filter(|(_, l)| *l)
+            .map(|(j, _)| formation.robots[*j].as_str())
+            .collect::<Vec<_>>(),
+        if vp.transition_bands {
+            ""
+        } else {
+            " (no transition bands: the Fig. 3.7 ablation)"
+        }
+    );
+
+    let lockstep = rt.mode() == Mode::Lockstep;
+    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, ts_s| {
+        let t = tick.header.stamp_ns;
+        let p = pose_in.sample(&pose, t, lockstep)?.copied();
+        // Our pose for the neighbours first (each pose once), so that
+        // nobody waits on us while we wait on them.
+        if let Some(p) = p
+            && last_published_ns != Some(p.header.stamp_ns)
+        {
+            fleet_out.publish(&p)?;
+            last_published_ns = Some(p.header.stamp_ns);
+        }
+        let r = reference_in.sample(&reference, t, lockstep)?.copied();
+        let mut status = out.status(t);
+        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
+            && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns)
+            && fresh(t, r.map(|r| r.header.stamp_ns), timeout_ns);
+        // Neighbours: a fresh pose makes a neighbour; a linked one
+        // without a fresh pose is a link that cannot be kept: stop.
+        neighbours.clear();
+        masks.clear();
+        let mut links_fresh = true;
+        for ((sampler, sub), &(_, linked)) in neighbours_in.iter_mut().zip(&fleet_in).zip(&others) {
+            // A neighbour without a running controller (no publisher)
+            // is not waited for: it is simply stale.
+            let wait = lockstep && sub.port_counts().0 > 0;
+            let n = sampler.sample(sub, t, wait)?.copied();
+            match n {
+                Some(n) if fresh(t, Some(n.header.stamp_ns), timeout_ns) && n.pose.is_finite() => {
+                    neighbours.push(Neighbour {
+                        position: n.pose.position(),
+                        linked,
+                    });
+                }
+                _ => links_fresh &= !linked,
+            }
+        }
+        let scan_now = scan_in.sample(&scan, t, lockstep)?;
+        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
+        let (Some(p), Some(r), Some(scan_now), true) =
+            (p, r, scan_now, inputs_fresh && scan_fresh && links_fresh)
+        else {
+            out.stop(t, StopReason::InputDeadlineMissed, status)?;
+            return Ok(());
+        };
+        let inputs_finite = p.pose.is_finite()
+            && r.pose.is_finite()
+            && r.v_mps.is_finite()
+            && r.omega_radps.is_finite();
+        if !inputs_finite {
+            out.stop(t, StopReason::NonFinite, status)?;
+            return Ok(());
+        }
+        // The neighbours' bodies are not obstacles: masked in the body frame.
+        for n in &neighbours {
+            masks.push(Mask {
+                center: p.pose.inverse_transform_point(n.position),
+                radius_m: mask_radius,
+            });
+        }
+        let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, &masks);
+        status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+        let obstacle_g = obstacle.map(|o| p.pose.transform_point(o.position));
+        let input = FormationInput {
+            pose: r.pose,
+            v_mps: r.v_mps,
+            omega_radps: r.omega_radps,
+        };
+        let step = config.step(&p.pose, &input, slot, ts_s, obstacle_g, &neighbours);
+        status.set_constraints(Some((step.constraints.g, step.constraints.w)));
+        status.set_region(step.zone.region());
+        if step.zone == crate::constraints::Zone::Violated {
+            out.stop(t, StopReason::Infeasible, status)?;
+        } else {
+            out.send_finite(t, step.velocity, status)?;
         }
         Ok(())
     })
