@@ -337,41 +337,103 @@ fn iox_drive<S: Blob, R: Blob>(
         check_stages(stages, started)?;
     }
     let mut times = ChainTimes::new(last, samples);
-    let total = (warmup + samples) as u64;
-    let mut next = Instant::now();
-    let mut sent = 0u64;
-    let mut done_at: Option<Instant> = None;
-    loop {
+    let mut pacer = Pacer::new(period, samples, warmup);
+    while !times.complete(samples) {
         let now = Instant::now();
-        if sent < total && now >= next {
-            sent += 1;
-            publish_blob(out, sent, &[0; STAMPS], 0)?;
-            next += period;
-            if next < now {
-                next = now + period;
-            }
+        pacer.check(&times, now)?;
+        if pacer.may_send(&times, now) {
+            publish_blob(out, pacer.send(now), &[0; STAMPS], 0)?;
         }
-        if sent == total && done_at.is_none() {
-            done_at = Some(now);
-        }
-        let wait = if sent < total {
-            next.saturating_duration_since(Instant::now())
-        } else {
-            Duration::from_millis(20)
-        };
         // A zero timeout would block for good (SO_RCVTIMEO 0 is "never"):
         // when the next send is due, only look.
+        let wait = pacer.wait(&times, Instant::now());
         if wait >= Duration::from_micros(1) {
             sink.wait_for_wakeup(wait)?;
         }
         sink.for_each(|m| times.record(m.id(), m.stamps(), monotonic_ns(), warmup, last))?;
-        if times.complete(samples) || done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(2))
-        {
-            break;
+    }
+    times.lost = pacer.abandoned;
+    Ok(times)
+}
+
+/// Messages a chain may have in flight: fewer than any queue holds, so a stage
+/// that falls behind (a loaded machine) holds the source back instead of
+/// losing messages.
+const WINDOW: u64 = 2;
+/// A message not out of the chain after this long is counted lost, and the
+/// source goes on.
+const STALL: Duration = Duration::from_secs(1);
+
+/// The source's schedule: one message per period, at most [`WINDOW`] in flight.
+struct Pacer {
+    period: Duration,
+    next: Instant,
+    sent: u64,
+    /// Messages given up as lost.
+    abandoned: u64,
+    last_progress: (Instant, u64),
+    deadline: Instant,
+}
+
+impl Pacer {
+    fn new(period: Duration, samples: usize, warmup: usize) -> Pacer {
+        let now = Instant::now();
+        // Generous: ten times the nominal run, plus a minute.
+        let nominal = period.saturating_mul((samples + warmup) as u32);
+        Pacer {
+            period,
+            next: now,
+            sent: 0,
+            abandoned: 0,
+            last_progress: (now, 0),
+            deadline: now + nominal.saturating_mul(10) + Duration::from_secs(60),
         }
     }
-    times.lost = total.saturating_sub(times.seen);
-    Ok(times)
+
+    fn in_flight(&self, times: &ChainTimes) -> u64 {
+        self.sent.saturating_sub(times.seen + self.abandoned)
+    }
+
+    fn may_send(&self, times: &ChainTimes, now: Instant) -> bool {
+        now >= self.next && self.in_flight(times) < WINDOW
+    }
+
+    /// Sends the next message now; its id.
+    fn send(&mut self, now: Instant) -> u64 {
+        self.sent += 1;
+        self.next += self.period;
+        if self.next < now {
+            self.next = now + self.period;
+        }
+        self.sent
+    }
+
+    /// How long to wait for the chain's output before the next send is due.
+    fn wait(&self, times: &ChainTimes, now: Instant) -> Duration {
+        if self.in_flight(times) >= WINDOW {
+            Duration::from_millis(20)
+        } else {
+            self.next.saturating_duration_since(now)
+        }
+    }
+
+    /// Gives up on a stalled window, and on the whole run past its deadline.
+    fn check(&mut self, times: &ChainTimes, now: Instant) -> Result<()> {
+        if times.seen != self.last_progress.1 {
+            self.last_progress = (now, times.seen);
+        } else if self.in_flight(times) > 0 && now - self.last_progress.0 > STALL {
+            self.abandoned += self.in_flight(times);
+            self.last_progress = (now, times.seen);
+        }
+        if now > self.deadline {
+            bail!(
+                "the chain delivered {} of its messages before the deadline ({} lost)",
+                times.seen,
+                self.abandoned
+            );
+        }
+        Ok(())
+    }
 }
 
 fn check_stages(stages: &mut Stages, started: Instant) -> Result<()> {
@@ -640,41 +702,66 @@ fn uds_chain_in(
     }
     let mut source = connect_retrying(&socket(1))?;
     let (mut sink, _) = sink_listener.accept().context("accept the chain's end")?;
-    let total = (warmup + samples) as u64;
+    // The sender runs on its own thread, paced like the iceoryx2 source; the
+    // sink reads here and tells it what came out.
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let source_size = sizes[0];
-    // The sender runs on its own thread at the fixed rate; the sink reads here.
-    let sender = std::thread::spawn(move || -> std::io::Result<()> {
-        let mut message = vec![0u8; source_size];
-        let mut next = Instant::now();
-        for id in 1..=total {
-            let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
+    let sender = {
+        let (seen, done) = (seen.clone(), done.clone());
+        std::thread::spawn(move || -> std::io::Result<()> {
+            use std::sync::atomic::Ordering::Relaxed;
+            let mut message = vec![0u8; source_size];
+            let mut next = Instant::now();
+            let mut id = 0u64;
+            while !done.load(Relaxed) {
+                let now = Instant::now();
+                if now < next || id.saturating_sub(seen.load(Relaxed)) >= WINDOW {
+                    std::thread::sleep(
+                        (next.saturating_duration_since(now)).max(Duration::from_micros(20)),
+                    );
+                    continue;
+                }
+                id += 1;
+                next += period;
+                if next < now {
+                    next = now + period;
+                }
+                let mut stamps = [0u64; STAMPS];
+                stamps[0] = monotonic_ns();
+                write_id_stamps(&mut message, id, &stamps);
+                send_frame(&mut source, &message)?;
             }
-            next += period;
-            if next < Instant::now() {
-                next = Instant::now() + period;
-            }
-            let mut stamps = [0u64; STAMPS];
-            stamps[0] = monotonic_ns();
-            write_id_stamps(&mut message, id, &stamps);
-            send_frame(&mut source, &message)?;
-        }
-        Ok(())
-    });
+            Ok(())
+        })
+    };
     let mut times = ChainTimes::new(last, samples);
     let mut message = vec![0u8; sizes[last]];
-    sink.set_read_timeout(Some(Duration::from_secs(10)))?;
-    while times.seen < total && recv_frame(&mut sink, &mut message)? {
-        let now = monotonic_ns();
-        let (id, stamps) = read_id_stamps(&message);
-        times.record(id, &stamps, now, warmup, last);
-    }
+    // A stream loses nothing: a silent chain is a broken one.
+    sink.set_read_timeout(Some(Duration::from_secs(30)))?;
+    let received = (|| -> Result<()> {
+        while !times.complete(samples) {
+            if !recv_frame(&mut sink, &mut message).context("read the chain's end")? {
+                bail!("the chain closed its end early");
+            }
+            let now = monotonic_ns();
+            let (id, stamps) = read_id_stamps(&message);
+            times.record(id, &stamps, now, warmup, last);
+            seen.store(times.seen, std::sync::atomic::Ordering::Relaxed);
+        }
+        Ok(())
+    })();
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    drop(stages);
     match sender.join() {
-        Ok(sent) => sent.context("send into the chain")?,
+        Ok(sent) => {
+            // Killed stages break the pipe: only an error before the end counts.
+            if received.is_err() {
+                sent.context("send into the chain")?;
+            }
+        }
         Err(_) => bail!("the chain's sender thread panicked"),
     }
-    times.lost = total.saturating_sub(times.seen);
-    drop(stages);
+    received?;
     Ok(times)
 }
