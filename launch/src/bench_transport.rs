@@ -28,7 +28,8 @@ use anyhow::{Context, Result, bail};
 use interfaces::ZeroCopySend;
 use interfaces::msg::{Header, Message};
 use interfaces::runtime::{
-    Domain, Mode, Publication, RealtimeSettings, Runtime, RuntimeConfig, Subscription, monotonic_ns,
+    Domain, Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, RealtimeSettings, Runtime,
+    RuntimeConfig, Subscription, Wake, monotonic_ns,
 };
 use interfaces::topic::{Qos, TopicName};
 use serde::Serialize;
@@ -338,19 +339,33 @@ fn iox_drive<S: Blob, R: Blob>(
     }
     let mut times = ChainTimes::new(last, samples);
     let mut pacer = Pacer::new(period, samples, warmup);
-    while !times.complete(samples) {
+    // The runtime's loop keeps the period (ppoll, high-resolution timers): a
+    // listener's own timed wait rounds short timeouts up to a scheduler tick.
+    let spec = LoopSpec::new().input(sink.listener()).interval(period);
+    let result = rt.run_loop(spec, |wake| {
         let now = Instant::now();
         pacer.check(&times, now)?;
-        if pacer.may_send(&times, now) {
-            publish_blob(out, pacer.send(now), &[0; STAMPS], 0)?;
+        match wake {
+            Wake::Interval => {
+                if pacer.may_send(&times) {
+                    publish_blob(out, pacer.send(), &[0; STAMPS], 0)?;
+                }
+            }
+            _ => {
+                sink.for_each(|m| times.record(m.id(), m.stamps(), monotonic_ns(), warmup, last))?;
+            }
         }
-        // A zero timeout would block for good (SO_RCVTIMEO 0 is "never"):
-        // when the next send is due, only look.
-        let wait = pacer.wait(&times, Instant::now());
-        if wait >= Duration::from_micros(1) {
-            sink.wait_for_wakeup(wait)?;
-        }
-        sink.for_each(|m| times.record(m.id(), m.stamps(), monotonic_ns(), warmup, last))?;
+        Ok::<_, anyhow::Error>(if times.complete(samples) {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    });
+    match result {
+        Ok(LoopExit::Stopped) => {}
+        Ok(exit) => bail!("the chain's source ended early: {exit:?}"),
+        Err(LoopError::Node(e)) => return Err(e),
+        Err(LoopError::Runtime(e)) => return Err(e.into()),
     }
     times.lost = pacer.abandoned;
     Ok(times)
@@ -364,10 +379,9 @@ const WINDOW: u64 = 2;
 /// source goes on.
 const STALL: Duration = Duration::from_secs(1);
 
-/// The source's schedule: one message per period, at most [`WINDOW`] in flight.
+/// The source's schedule: one message per period (the loop's interval), at
+/// most [`WINDOW`] in flight.
 struct Pacer {
-    period: Duration,
-    next: Instant,
     sent: u64,
     /// Messages given up as lost.
     abandoned: u64,
@@ -381,8 +395,6 @@ impl Pacer {
         // Generous: ten times the nominal run, plus a minute.
         let nominal = period.saturating_mul((samples + warmup) as u32);
         Pacer {
-            period,
-            next: now,
             sent: 0,
             abandoned: 0,
             last_progress: (now, 0),
@@ -394,27 +406,14 @@ impl Pacer {
         self.sent.saturating_sub(times.seen + self.abandoned)
     }
 
-    fn may_send(&self, times: &ChainTimes, now: Instant) -> bool {
-        now >= self.next && self.in_flight(times) < WINDOW
+    fn may_send(&self, times: &ChainTimes) -> bool {
+        self.in_flight(times) < WINDOW
     }
 
-    /// Sends the next message now; its id.
-    fn send(&mut self, now: Instant) -> u64 {
+    /// The id of the next message.
+    fn send(&mut self) -> u64 {
         self.sent += 1;
-        self.next += self.period;
-        if self.next < now {
-            self.next = now + self.period;
-        }
         self.sent
-    }
-
-    /// How long to wait for the chain's output before the next send is due.
-    fn wait(&self, times: &ChainTimes, now: Instant) -> Duration {
-        if self.in_flight(times) >= WINDOW {
-            Duration::from_millis(20)
-        } else {
-            self.next.saturating_duration_since(now)
-        }
     }
 
     /// Gives up on a stalled window, and on the whole run past its deadline.
@@ -422,6 +421,12 @@ impl Pacer {
         if times.seen != self.last_progress.1 {
             self.last_progress = (now, times.seen);
         } else if self.in_flight(times) > 0 && now - self.last_progress.0 > STALL {
+            eprintln!(
+                "echelon bench: the chain stalled for {STALL:?} after {} messages out of {} sent: {} counted lost",
+                times.seen,
+                self.sent,
+                self.in_flight(times)
+            );
             self.abandoned += self.in_flight(times);
             self.last_progress = (now, times.seen);
         }
