@@ -540,14 +540,18 @@ fn iox_stage<I: Blob, O: Blob>(
     echo: bool,
 ) -> Result<()> {
     let mut out: Publication<O> = rt.publish(&topic::<O>(index))?;
+    let mut last_input = Instant::now();
     loop {
-        // The bench kills its stages when it is done.
-        if !input.wait_for_wakeup(Duration::from_secs(30))? {
+        // The bench kills its stages when it is done. A wait may also end
+        // with no event reported (its bit was taken by the previous drain),
+        // so silence is judged by the clock, not by the wait's answer.
+        input.wait_for_wakeup(Duration::from_secs(1))?;
+        if last_input.elapsed() > Duration::from_secs(30) {
             bail!("stage {index}: no input for 30 s");
         }
         let received = monotonic_ns();
         let mut failure = None;
-        input.for_each(|m| {
+        let count = input.for_each(|m| {
             let mut stamps = *m.stamps();
             // Relay: stamped when sent on. Echo: stamped on receipt, and
             // the answer when sent back.
@@ -561,6 +565,9 @@ fn iox_stage<I: Blob, O: Blob>(
                 failure = Some(e);
             }
         })?;
+        if count > 0 {
+            last_input = Instant::now();
+        }
         if let Some(e) = failure {
             return Err(e);
         }
