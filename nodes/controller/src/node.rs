@@ -207,6 +207,16 @@ impl<T: Message + std::fmt::Debug> Sampler<T> {
     }
 }
 
+/// The radius around the leader within which laser points are the leader, not
+/// obstacles: its own radius (it is the robot being masked), plus the margin.
+fn leader_mask_radius(placement: &Placement, margin_m: f64) -> f64 {
+    placement
+        .leader
+        .as_ref()
+        .map_or(placement.robot.radius_m, |l| l.radius_m)
+        + margin_m
+}
+
 fn loop_error(e: LoopError<RuntimeError>) -> ControllerError {
     match e {
         LoopError::Runtime(e) | LoopError::Node(e) => ControllerError::Runtime(e),
@@ -255,12 +265,7 @@ fn run_flexible(
     let timeout = Duration::from_secs_f64(params.input_timeout_s);
     let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
-    // The leader's own radius (it is the robot being masked), plus the margin.
-    let mask_radius = placement
-        .leader
-        .as_ref()
-        .map_or(placement.robot.radius_m, |l| l.radius_m)
-        + fp.mask_margin_m;
+    let mask_radius = leader_mask_radius(placement, fp.mask_margin_m);
     let mut base_in: Sampler<BaseState> = Sampler::new();
     let mut estimate_in: Sampler<RelativePoseEstimate> = Sampler::new();
     // Scans are 6 KB: sampled in a buffer allocated once.
@@ -430,11 +435,7 @@ fn run_leader_follower(
     let timeout = Duration::from_secs_f64(params.input_timeout_s);
     let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
-    let mask_radius = placement
-        .leader
-        .as_ref()
-        .map_or(placement.robot.radius_m, |l| l.radius_m)
-        + lp.mask_margin_m;
+    let mask_radius = leader_mask_radius(placement, lp.mask_margin_m);
     let mut base_in: Sampler<BaseState> = Sampler::new();
     let mut detection_in: Sampler<LeaderDetection> = Sampler::new();
     let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
