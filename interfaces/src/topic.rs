@@ -181,6 +181,66 @@ impl<T> fmt::Display for TopicName<T> {
     }
 }
 
+/// The stack's topics by kind, for tools that take a topic by its name (the
+/// bridge's allow-lists): one variant per constant of [`names`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TopicKind {
+    Scan,
+    LeaderDetection,
+    Base,
+    Cmd,
+    Pose,
+    LeaderEstimate,
+    LeaderTrack,
+    Reference,
+    ControlStatus,
+    Clock,
+    Truth,
+    FleetPose,
+    FleetReference,
+}
+
+/// The kind of the topic named `name` and, for a robot topic, its robot:
+/// `f1/base` is `(Base, "f1")`, `fleet/r2/pose` is `(FleetPose, "r2")`,
+/// `sim/clock` is `(Clock, "")`. `None` for a name that is none of [`names`].
+pub fn parse(name: &str) -> Option<(TopicKind, &str)> {
+    use TopicKind as K;
+    let stack_wide = [
+        (names::CLOCK.name, K::Clock),
+        (names::TRUTH.name, K::Truth),
+        (names::FLEET_REFERENCE.name, K::FleetReference),
+    ];
+    if let Some((_, kind)) = stack_wide.iter().find(|(n, _)| *n == name) {
+        return Some((*kind, ""));
+    }
+    let valid_robot = |r: &str| !r.is_empty() && !r.contains('/');
+    if let Some(rest) = name.strip_prefix("fleet/")
+        && let Some(robot) = rest.strip_suffix("/pose")
+        && valid_robot(robot)
+    {
+        return Some((K::FleetPose, robot));
+    }
+    let (robot, suffix) = name.split_once('/')?;
+    if !valid_robot(robot) || robot == "fleet" || robot == "sim" {
+        return None;
+    }
+    let kind = [
+        (names::SCAN.suffix, K::Scan),
+        (names::LEADER_DETECTION.suffix, K::LeaderDetection),
+        (names::BASE.suffix, K::Base),
+        (names::CMD.suffix, K::Cmd),
+        (names::POSE.suffix, K::Pose),
+        (names::LEADER_ESTIMATE.suffix, K::LeaderEstimate),
+        (names::LEADER_TRACK.suffix, K::LeaderTrack),
+        (names::REFERENCE.suffix, K::Reference),
+        (names::CONTROL_STATUS.suffix, K::ControlStatus),
+    ]
+    .iter()
+    .find(|(s, _)| *s == suffix)?
+    .1;
+    Some((kind, robot))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -197,6 +257,29 @@ mod tests {
     }
 
     #[test]
+    fn names_parse_back_to_their_kind_and_robot() {
+        assert_eq!(parse("f1/base"), Some((TopicKind::Base, "f1")));
+        assert_eq!(parse("leader/cmd"), Some((TopicKind::Cmd, "leader")));
+        assert_eq!(parse("sim/clock"), Some((TopicKind::Clock, "")));
+        assert_eq!(parse("fleet/r2/pose"), Some((TopicKind::FleetPose, "r2")));
+        assert_eq!(
+            parse("fleet/reference"),
+            Some((TopicKind::FleetReference, ""))
+        );
+        for bad in [
+            "f1/bass",
+            "f1",
+            "/base",
+            "sim/base",
+            "fleet/a/b/pose",
+            "f1/base/x",
+            "",
+        ] {
+            assert_eq!(parse(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
     fn qos_travels_with_the_name() {
         assert_eq!(CLOCK.name().qos().history, 1);
         assert_eq!(SCAN.of("f1").qos(), Qos::DEFAULT);
@@ -207,8 +290,9 @@ mod tests {
 pub mod names {
     use super::{Qos, RobotTopic, Topic};
     use crate::msg::{
-        BaseCommand, BaseState, ControlStatus, FormationReference, GroundTruth, LaserScan,
-        LeaderDetection, LeaderTrack, LocalisationPose, Reference, RelativePoseEstimate, Tick,
+        BaseCommand, BaseState, BridgeStatus, ControlStatus, FormationReference, GroundTruth,
+        LaserScan, LeaderDetection, LeaderTrack, LocalisationPose, Reference, RelativePoseEstimate,
+        Tick,
     };
 
     /// `{r}/scan`: the laser, in the laser's frame (hokuyo driver, sim).
@@ -241,6 +325,9 @@ pub mod names {
         RobotTopic::new("pose").in_namespace("fleet");
     /// `fleet/reference`: the virtual leader of chapter 3.
     pub const FLEET_REFERENCE: Topic<FormationReference> = Topic::new("fleet/reference");
+    /// `bridge/{name}/status`: the bridge `name`'s link and per-topic counters.
+    pub const BRIDGE_STATUS: RobotTopic<BridgeStatus> =
+        RobotTopic::new("status").in_namespace("bridge");
     /// `recorder/progress`: the newest tick the recorder has written completely
     /// (a copy of that `sim/clock` tick); the lockstep simulator holds its next
     /// step while the recorder lags more than its window behind.

@@ -27,6 +27,7 @@ pub fn plan(manifest: &mut Manifest, record: Option<&Path>) -> Option<PathBuf> {
                     name: "recorder".to_owned(),
                     kind: RECORDER_KIND.to_owned(),
                     robot: None,
+                    domain: None,
                     after: Vec::new(),
                     required: true,
                     ends_stack: false,

@@ -75,6 +75,12 @@ impl NodeParams for clock::ClockParams {
     }
 }
 
+impl NodeParams for bridge::BridgeParams {
+    fn validate(&self) -> Result<(), String> {
+        bridge::BridgeParams::validate(self).map_err(|e| e.to_string())
+    }
+}
+
 impl NodeParams for virtual_leader::Params {
     fn validate(&self) -> Result<(), String> {
         virtual_leader::Params::validate(self).map_err(|e| e.to_string())
@@ -302,6 +308,16 @@ pub const KINDS: &[NodeKind] = &[
             Ok(pioneer::node::run(rt, &params, robot, limits)?)
         },
         check_stack: Some(needs_robot),
+    },
+    NodeKind {
+        name: "bridge",
+        summary: "carries allow-listed topics to and from other computers' stacks over Zenoh",
+        check_params: check::<bridge::BridgeParams>,
+        run: |rt, cx| {
+            let params: bridge::BridgeParams = parse(&cx.params)?;
+            Ok(bridge::node::run(rt, &params)?)
+        },
+        check_stack: None,
     },
     NodeKind {
         name: "clock",

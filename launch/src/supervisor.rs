@@ -109,6 +109,15 @@ pub fn run_stack_with_env(
 }
 
 pub fn launch(manifest: &Manifest, options: &LaunchOptions) -> Result<Outcome> {
+    // The stack's domain and the sub-domains of its processes (DESIGN §9), each
+    // checked before anything starts.
+    let mut domains = vec![options.domain.clone()];
+    for process in &manifest.processes {
+        let domain = process_domain(&options.domain, process)?;
+        if !domains.contains(&domain) {
+            domains.push(domain);
+        }
+    }
     let (events_tx, events) = mpsc::channel();
     let signals = forward_signals(events_tx.clone())?;
     let mut stack = Stack {
@@ -120,17 +129,26 @@ pub fn launch(manifest: &Manifest, options: &LaunchOptions) -> Result<Outcome> {
     let outcome = stack.run(manifest, &events);
     stack.stop_all();
     signals.close();
-    match options.domain.remove_resources() {
-        Ok(n) => tracing::debug!(
-            "removed {n} shared-memory resource(s) of domain {}",
-            options.domain
-        ),
-        Err(e) => tracing::warn!(
-            "could not remove the resources of domain {}: {e}",
-            options.domain
-        ),
+    for domain in &domains {
+        match domain.remove_resources() {
+            Ok(n) => tracing::debug!("removed {n} shared-memory resource(s) of domain {domain}"),
+            Err(e) => tracing::warn!("could not remove the resources of domain {domain}: {e}"),
+        }
     }
     outcome
+}
+
+/// The domain `process` joins: the stack's, or its sub-domain.
+fn process_domain(stack: &Domain, process: &Process) -> Result<Domain> {
+    match &process.domain {
+        None => Ok(stack.clone()),
+        Some(label) => stack.sub(label).with_context(|| {
+            format!(
+                "process {}: its domain {stack}-{label} is not a valid domain name (use a shorter --domain)",
+                process.name
+            )
+        }),
+    }
 }
 
 struct Stack<'a> {
@@ -247,6 +265,9 @@ impl Stack<'_> {
     }
 
     fn command(&self, spec: &Process) -> Command {
+        // Checked in `launch` before any process starts.
+        let domain = process_domain(&self.options.domain, spec)
+            .unwrap_or_else(|_| self.options.domain.clone());
         let mut command = Command::new(&self.options.exe);
         command
             .arg("node")
@@ -254,7 +275,7 @@ impl Stack<'_> {
             .arg("--name")
             .arg(&spec.name)
             .arg("--domain")
-            .arg(self.options.domain.name())
+            .arg(domain.name())
             .arg("--manifest")
             .arg(&self.options.manifest_file)
             .arg("--params")
@@ -276,7 +297,7 @@ impl Stack<'_> {
         command
             .envs(self.options.env.iter().map(|(k, v)| (k, v)))
             .env(READY_FD_ENV, READY_FD.to_string())
-            .env(interfaces::runtime::DOMAIN_ENV, self.options.domain.name())
+            .env(interfaces::runtime::DOMAIN_ENV, domain.name())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())

@@ -24,17 +24,21 @@
 //! JSON channels): count-prefixed arrays serialise only their used prefix, absent
 //! optional values as `null`, codes as names.
 
+mod bridge;
 mod control;
 mod estimation;
 mod header;
+mod raw;
 mod sensors;
 mod sim;
 
+pub use bridge::{BridgeStatus, BridgeTopicStats};
 pub use control::{ControlStatus, Obstacle, Region, StopReason, Strategy, Tick};
 pub use estimation::{
     FormationReference, LeaderTrack, LocalisationPose, Reference, RelativePoseEstimate,
 };
 pub use header::{Header, SourceName, SourceNameError};
+pub use raw::{RawMessage, raw_bytes, raw_write, type_fingerprint};
 pub use sensors::{BaseCommand, BaseState, Beam, LaserScan, LeaderDetection};
 pub use sim::{GroundTruth, RobotTruth};
 

@@ -72,6 +72,12 @@ impl Domain {
         &self.name
     }
 
+    /// The domain `{self}-{label}`: one computer of a distributed stack run on
+    /// one machine (its processes meet the others only through bridges).
+    pub fn sub(&self, label: &str) -> Result<Domain, RuntimeError> {
+        Domain::new(&format!("{}-{label}", self.name))
+    }
+
     /// The iceoryx2 prefix: the name and a `_` that no name contains, so domain
     /// `a` never matches the files of domain `ab`.
     pub fn prefix(&self) -> String {
@@ -160,6 +166,16 @@ mod tests {
         assert!(Domain::new(a.name()).is_ok(), "{a}");
         assert!(Domain::new(b.name()).is_ok(), "{b}");
         assert!(a.name().starts_with("ch5flexible-"));
+    }
+
+    #[test]
+    fn sub_domains_are_distinct_domains() {
+        let stack = Domain::new("table51-1").unwrap();
+        let f1 = stack.sub("f1").unwrap();
+        assert_eq!(f1.name(), "table51-1-f1");
+        assert!(!f1.prefix().starts_with(&stack.prefix()));
+        assert!(stack.sub("a_b").is_err());
+        assert!(stack.sub(&"x".repeat(MAX_DOMAIN_LEN)).is_err());
     }
 
     #[test]

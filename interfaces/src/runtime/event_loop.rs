@@ -61,7 +61,7 @@ pub enum LoopExit {
 /// optional interval.
 #[derive(Default)]
 pub struct LoopSpec<'a> {
-    inputs: Vec<(&'a Listener<ipc::Service>, Option<Duration>)>,
+    inputs: Vec<(Source<'a>, Option<Duration>)>,
     interval: Option<Duration>,
 }
 
@@ -72,7 +72,14 @@ impl<'a> LoopSpec<'a> {
 
     /// Wake when `listener` is notified. Inputs are numbered in the order added.
     pub fn input(mut self, listener: &'a Listener<ipc::Service>) -> Self {
-        self.inputs.push((listener, None));
+        self.inputs.push((Source::Listener(listener), None));
+        self
+    }
+
+    /// Wake when another thread calls [`WakeHandle::wake`] on `waker`'s handle.
+    /// Numbered with the inputs, in the order added.
+    pub fn waker(mut self, waker: &'a Waker) -> Self {
+        self.inputs.push((Source::Waker(waker), None));
         self
     }
 
@@ -82,7 +89,8 @@ impl<'a> LoopSpec<'a> {
         listener: &'a Listener<ipc::Service>,
         deadline: Duration,
     ) -> Self {
-        self.inputs.push((listener, Some(deadline)));
+        self.inputs
+            .push((Source::Listener(listener), Some(deadline)));
         self
     }
 
@@ -90,6 +98,77 @@ impl<'a> LoopSpec<'a> {
     pub fn interval(mut self, period: Duration) -> Self {
         self.interval = Some(period);
         self
+    }
+}
+
+/// What an input waits on.
+enum Source<'a> {
+    Listener(&'a Listener<ipc::Service>),
+    Waker(&'a Waker),
+}
+
+impl Source<'_> {
+    fn fd(&self) -> i32 {
+        match self {
+            // SAFETY: the descriptor stays valid while the listener lives, and it
+            // outlives the loop (it is borrowed by the spec).
+            Source::Listener(l) => unsafe { l.file_descriptor().native_handle() },
+            Source::Waker(w) => w.read.as_raw_fd(),
+        }
+    }
+
+    /// Takes the pending wake-up, so a node that reads nothing does not make
+    /// the loop spin (research/iceoryx2.md §1.4).
+    fn consume(&self) {
+        match self {
+            Source::Listener(l) => {
+                let _ = l.try_wait(|_| {});
+            }
+            Source::Waker(w) => w.drain(),
+        }
+    }
+}
+
+/// A wake-up for the loop from another thread: a library that delivers data
+/// on its own threads (Zenoh's callbacks in the bridge) queues it and wakes
+/// the node's loop, which then does the IPC on its own thread.
+pub struct Waker {
+    read: UnixStream,
+    write: UnixStream,
+}
+
+/// The sending end of a [`Waker`]; `Send`, cheap, never blocks.
+#[derive(Debug)]
+pub struct WakeHandle(UnixStream);
+
+impl Waker {
+    pub fn new() -> Result<Waker, RuntimeError> {
+        let fail = |e: std::io::Error| RuntimeError::Loop(format!("create a waker: {e}"));
+        let (read, write) = UnixStream::pair().map_err(fail)?;
+        read.set_nonblocking(true).map_err(fail)?;
+        write.set_nonblocking(true).map_err(fail)?;
+        Ok(Waker { read, write })
+    }
+
+    /// A handle for another thread.
+    pub fn handle(&self) -> Result<WakeHandle, RuntimeError> {
+        self.write
+            .try_clone()
+            .map(WakeHandle)
+            .map_err(|e| RuntimeError::Loop(format!("clone a waker: {e}")))
+    }
+
+    fn drain(&self) {
+        let mut buf = [0u8; 64];
+        while matches!((&self.read).read(&mut buf), Ok(n) if n == buf.len()) {}
+    }
+}
+
+impl WakeHandle {
+    /// Wakes the loop. A full socket buffer means a wake is pending anyway.
+    pub fn wake(&self) {
+        use std::io::Write;
+        let _ = (&self.0).write(&[1]);
     }
 }
 
@@ -134,10 +213,8 @@ pub(super) fn run<E>(
     let mut fds: Vec<libc::pollfd> = spec
         .inputs
         .iter()
-        .map(|(listener, _)| libc::pollfd {
-            // SAFETY: the descriptor stays valid while `listener` lives, and the
-            // listener outlives this function (it is borrowed by `spec`).
-            fd: unsafe { listener.file_descriptor().native_handle() },
+        .map(|(source, _)| libc::pollfd {
+            fd: source.fd(),
             events: libc::POLLIN,
             revents: 0,
         })
@@ -211,8 +288,8 @@ pub(super) fn run<E>(
                 continue;
             }
             // Consume the wake-up first, so a node that reads nothing does not
-            // make the loop spin (research/iceoryx2.md §1.4).
-            let _ = spec.inputs[i].0.try_wait(|_| {});
+            // make the loop spin.
+            spec.inputs[i].0.consume();
             if let Some(deadline) = deadlines[i].as_mut() {
                 deadline.due_ns = now.saturating_add(deadline.period_ns);
             }

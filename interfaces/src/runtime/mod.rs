@@ -30,9 +30,9 @@ use iceoryx2::prelude::*;
 
 pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
-pub use event_loop::{Flow, LoopExit, LoopSpec, Wake};
+pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};
 pub use placement::{Placement, RobotInfo};
-pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, Subscription};
+pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, StampWait, Subscription};
 pub use realtime::RealtimeSettings;
 
 use crate::msg::{Message, SourceName};

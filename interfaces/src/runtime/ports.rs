@@ -12,7 +12,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 
-use crate::msg::{Message, SourceName};
+use crate::msg::{Message, RawMessage, SourceName};
 use crate::topic::TopicName;
 
 use super::RuntimeError;
@@ -21,6 +21,56 @@ use super::RuntimeError;
 /// an input of its tick that has not been delivered yet. In a healthy stack it
 /// always comes; the bound only keeps a broken one from hanging.
 pub const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// A lockstep stage's wait for an input of its tick that may not come at
+/// all: an input from another computer, whose link can drop. Waits as
+/// [`Subscription::drain_until_stamp`] does, but after one wait ran out it only
+/// drains, until the input delivers again, so a lost link costs one
+/// [`LOCKSTEP_INPUT_WAIT`], not one per tick (the stage then treats the input
+/// as stale by its own rules). A healthy stack never runs out, so this changes
+/// nothing in its recording.
+#[derive(Debug, Default)]
+pub struct StampWait {
+    gave_up: bool,
+}
+
+impl StampWait {
+    pub fn new() -> StampWait {
+        StampWait::default()
+    }
+
+    /// Drains `input` into `f`; waits for a message stamped `stamp_ns` or later
+    /// unless the last wait ran out and nothing came since. True if one came.
+    pub fn drain_until_stamp<T: Message + Debug>(
+        &mut self,
+        input: &Subscription<T>,
+        stamp_ns: u64,
+        mut f: impl FnMut(&T),
+    ) -> Result<bool, RuntimeError> {
+        if self.gave_up {
+            let mut newest = None::<u64>;
+            let n = input.for_each(|m| {
+                newest = Some(newest.map_or(m.header().stamp_ns, |s| s.max(m.header().stamp_ns)));
+                f(m);
+            })?;
+            if n > 0 {
+                self.gave_up = false;
+                tracing::info!("{} delivers again", input.topic());
+            }
+            return Ok(newest.is_some_and(|s| s >= stamp_ns));
+        }
+        let arrived = input.drain_until_stamp(stamp_ns, LOCKSTEP_INPUT_WAIT, f)?;
+        if !arrived {
+            self.gave_up = true;
+            tracing::warn!(
+                "{} of t = {stamp_ns} ns did not arrive within {} ms: not waiting for it again until it delivers",
+                input.topic(),
+                LOCKSTEP_INPUT_WAIT.as_millis()
+            );
+        }
+        Ok(arrived)
+    }
+}
 
 /// Publishes `T` on one topic and wakes its consumers.
 pub struct Publication<T: Message + Debug> {
@@ -102,6 +152,33 @@ impl<T: Message + Debug> Publication<T> {
             .notify()
             .map_err(|e| RuntimeError::port(&self.topic, "notify", e))?;
         Ok(delivered)
+    }
+
+    /// Sends a message that was published elsewhere, as its bytes came
+    /// (`T`'s raw bytes, see [`RawMessage`]), header included: the original
+    /// source and sequence number travel with it (the bridge). `Ok(None)` if
+    /// `bytes` is not one `T` long; nothing is sent then.
+    pub fn forward_raw(&mut self, bytes: &[u8]) -> Result<Option<usize>, RuntimeError>
+    where
+        T: RawMessage,
+    {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::port(&self.topic, "loan a sample", e))?;
+        if !crate::msg::raw_write(bytes, sample.payload_mut()) {
+            return Ok(None);
+        }
+        // SAFETY: raw_write initialised the whole payload with a valid `T`.
+        let sample = unsafe { sample.assume_init() };
+        let delivered = sample
+            .send()
+            .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
+        super::alloc::note_sample_sent();
+        self.notifier
+            .notify()
+            .map_err(|e| RuntimeError::port(&self.topic, "notify", e))?;
+        Ok(Some(delivered))
     }
 
     /// The sequence number the next message will carry.

@@ -180,6 +180,11 @@ pub struct Process {
     pub name: String,
     pub kind: String,
     pub robot: Option<String>,
+    /// The sub-domain this process joins (`{stack domain}-{domain}`), standing
+    /// for another computer: its processes share memory with each other only,
+    /// and meet the rest of the stack through bridges (DESIGN §9). `None`:
+    /// the stack's own domain.
+    pub domain: Option<String>,
     /// Processes that must be ready before this one starts, as written.
     pub after: Vec<String>,
     pub required: bool,
@@ -260,6 +265,9 @@ impl Manifest {
         for process in &self.processes {
             let mut table = toml::Table::new();
             table.insert("kind".into(), process.kind.as_str().into());
+            if let Some(domain) = &process.domain {
+                table.insert("domain".into(), domain.as_str().into());
+            }
             if let Some(robot) = &process.robot {
                 table.insert("robot".into(), robot.as_str().into());
             }

@@ -49,6 +49,7 @@ pub(super) struct RawStart {
 pub(super) struct RawProcess {
     pub kind: String,
     pub robot: Option<String>,
+    pub domain: Option<String>,
     #[serde(default)]
     pub after: Vec<String>,
     pub required: Option<bool>,

@@ -22,6 +22,9 @@ const DEFAULT_READY_TIMEOUT_S: f64 = 10.0;
 const DEFAULT_MAX_RESTARTS: u32 = 3;
 const DEFAULT_BACKOFF_MS: u64 = 200;
 const DEFAULT_MAX_BACKOFF_MS: u64 = 5000;
+/// Sub-domain names are short: the stack domain (up to 28 characters when
+/// generated) and `-{domain}` must fit in a domain name (40).
+pub const MAX_SUB_DOMAIN_LEN: usize = 10;
 
 pub(super) fn manifest(
     raw: RawManifest,
@@ -241,11 +244,28 @@ fn process(
         .map(|realtime| realtime_settings(doc, name, realtime))
         .transpose()?;
     check_params(doc, name, kind)?;
+    if let Some(domain) = &raw.domain {
+        let valid = !domain.is_empty()
+            && domain.len() <= MAX_SUB_DOMAIN_LEN
+            && domain
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'-');
+        if !valid {
+            return Err(doc.error(
+                &["process", name, "domain"],
+                ErrorKind::InvalidValue,
+                format!(
+                    "domain {domain:?}: use 1 to {MAX_SUB_DOMAIN_LEN} ASCII letters, digits or '-'"
+                ),
+            ));
+        }
+    }
 
     Ok(Process {
         name: name.to_owned(),
         kind: raw.kind.clone(),
         robot: raw.robot.clone(),
+        domain: raw.domain.clone(),
         after: raw.after.clone(),
         required: raw.required.unwrap_or(true),
         ends_stack: raw.ends_stack.unwrap_or(false),

@@ -72,6 +72,9 @@ pub fn run(
 
     let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
     let mut ticks = Pending::<Tick, TICKS>::new();
+    // The leader's wheels may come from another computer, over a link that
+    // can drop (DESIGN §9): wait for them, but not on every tick of an outage.
+    let mut leader_wait = interfaces::runtime::StampWait::new();
     let spec = LoopSpec::new().input(clock.listener());
     let exit = rt
         .run_loop(spec, |wake| {
@@ -96,11 +99,8 @@ pub fn run(
                     interfaces::runtime::LOCKSTEP_INPUT_WAIT,
                     |b| estimator.push_own_base(*b),
                 )?;
-                leader_base.drain_until_stamp(
-                    stamp,
-                    interfaces::runtime::LOCKSTEP_INPUT_WAIT,
-                    |b| estimator.push_leader_base(*b),
-                )?;
+                leader_wait
+                    .drain_until_stamp(&leader_base, stamp, |b| estimator.push_leader_base(*b))?;
             }
             detection.for_each(|d| estimator.push_detection(*d))?;
             own_base.for_each(|b| estimator.push_own_base(*b))?;

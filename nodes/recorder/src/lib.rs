@@ -76,10 +76,6 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use interfaces::geometry::Pose2;
-use interfaces::msg::{
-    BaseCommand, BaseState, ControlStatus, FormationReference, GroundTruth, LaserScan,
-    LeaderDetection, LeaderTrack, LocalisationPose, Message, Reference, RelativePoseEstimate, Tick,
-};
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
@@ -117,40 +113,7 @@ pub fn view_topic(topic: &str) -> String {
 // Raw payloads
 // ---------------------------------------------------------------------------------------
 
-/// A message whose bytes can be stored and read back as they are.
-///
-/// # Safety
-///
-/// Implementors are `#[repr(C)]` with **no padding** (every byte of a value is
-/// initialised, so viewing it as `[u8]` is defined), and **every bit pattern** of
-/// `size_of::<Self>()` bytes is a valid value (only integers, floats, and arrays
-/// and structs of them: no `bool`, no Rust enum, no pointer).
-pub unsafe trait RawMessage: Message {}
-
-// SAFETY: these are the messages of `interfaces::msg`, whose `message!` macro
-// asserts at compile time that the fields' sizes add up to the struct's size (no
-// implicit padding); its layout rules admit only integers and floats (codes and
-// flags as integers, strings as byte arrays), so every bit pattern is valid.
-unsafe impl RawMessage for LaserScan {}
-unsafe impl RawMessage for LeaderDetection {}
-unsafe impl RawMessage for BaseState {}
-unsafe impl RawMessage for BaseCommand {}
-unsafe impl RawMessage for LocalisationPose {}
-unsafe impl RawMessage for RelativePoseEstimate {}
-unsafe impl RawMessage for LeaderTrack {}
-unsafe impl RawMessage for Reference {}
-unsafe impl RawMessage for ControlStatus {}
-unsafe impl RawMessage for Tick {}
-unsafe impl RawMessage for GroundTruth {}
-unsafe impl RawMessage for FormationReference {}
-
-/// The bytes of `msg`, as stored on its raw channel.
-pub fn raw_bytes<T: RawMessage>(msg: &T) -> &[u8] {
-    // SAFETY: `T: RawMessage` has no padding, so all `size_of::<T>()` bytes behind
-    // the reference are initialised; `u8` needs no alignment; the slice borrows
-    // `msg` and cannot outlive it.
-    unsafe { std::slice::from_raw_parts((msg as *const T).cast::<u8>(), size_of::<T>()) }
-}
+pub use interfaces::msg::{RawMessage, raw_bytes};
 
 /// The bytes of `msg` the file stores: all but its trailing zeros.
 pub fn stored_bytes<T: RawMessage>(msg: &T) -> &[u8] {

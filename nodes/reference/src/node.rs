@@ -51,6 +51,8 @@ pub fn run(
     let mut no_speed_logged = false;
 
     let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
+    // The leader's base may come over a link that can drop (DESIGN §9).
+    let mut leader_wait = interfaces::runtime::StampWait::new();
     rt.ready();
     tracing::info!(
         "reference for {robot} behind {}: slot p_f = {} m, q_f = {} m",
@@ -75,14 +77,12 @@ pub fn run(
                     // In lockstep the leader's base of this tick exists (the
                     // simulator sent it before the tick): wait for it by
                     // stamp, so the output does not depend on scheduling.
-                    let arrived = leader_base.drain_until_stamp(stamp, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |b| {
+                    let arrived = leader_wait.drain_until_stamp(&leader_base, stamp, |b| {
                         let v = leader_drive.body_from_wheels(b.wheel_speeds).v_mps;
                         speed.push(b.header.stamp_ns, v);
                     });
-                    match arrived {
-                        Ok(true) => {}
-                        Ok(false) => tracing::warn!("{}/base of t = {stamp} ns did not arrive", leader.name),
-                        Err(e) => failure = Some(e),
+                    if let Err(e) = arrived {
+                        failure = Some(e);
                     }
                 }
                 let header = Header::new(stamp);
