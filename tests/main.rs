@@ -10,6 +10,7 @@
 mod support;
 
 mod bench;
+mod distributed;
 mod hokuyo;
 mod leader_follower;
 mod pioneer;

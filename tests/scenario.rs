@@ -43,15 +43,11 @@ pub fn run_recorded(rel: &str, tag: &str, path: &std::path::Path) -> Vec<String>
     stack.log.clone()
 }
 
-#[test]
-fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
-    let dir = std::env::temp_dir().join(format!("echelon-table51-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("flexible.mcap");
-    run(&path);
-    let first = std::fs::read(&path).unwrap();
-
-    let (_, report) = read_finished(&path, 160.0);
+/// What the thesis reports for Table 5.1 (ALGORITHMS §6), as bounds on a
+/// run's report: no collision, clearances, the P3-AT's limits, convergence,
+/// formation accuracy and the estimator's error. The distributed run must
+/// meet them too.
+pub fn assert_table_5_1_bounds(report: &echelon::report::Report) {
     let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
     for (name, r) in &report.robots {
         assert_eq!(r.collisions, 0, "{name} collided");
@@ -89,6 +85,18 @@ fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
         let rmse = r.estimator_rmse_m.unwrap();
         assert!(rmse <= 0.1, "{follower}: estimator RMSE {rmse:.3} m");
     }
+}
+
+#[test]
+fn table_5_1_holds_the_formation_safely_and_twice_the_same() {
+    let dir = std::env::temp_dir().join(format!("echelon-table51-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("flexible.mcap");
+    run(&path);
+    let first = std::fs::read(&path).unwrap();
+
+    let (_, report) = read_finished(&path, 160.0);
+    assert_table_5_1_bounds(&report);
 
     // The same seed and manifest: the same recording, byte for byte.
     run(&path);

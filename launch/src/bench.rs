@@ -146,7 +146,10 @@ pub enum BenchKind {
     /// Detection → wheel command through the chapter 5 pipeline's processes,
     /// beside the wake-up floor, a Unix-socket baseline and a payload sweep.
     Latency(crate::bench_latency::LatencyArgs),
-    /// All of them: latency, estimator, sim; one markdown table.
+    /// One-way latency of a topic through two bridges and Zenoh on loopback
+    /// (two computers' stacks on one machine), beside one iceoryx2 hop.
+    Bridge(crate::bench_bridge::BridgeArgs),
+    /// All of them: latency, bridge, estimator, sim; one markdown document.
     All {
         /// Write the markdown here too.
         #[arg(long)]
@@ -244,6 +247,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             Ok(())
         }
         BenchKind::Latency(args) => crate::bench_latency::main(&args),
+        BenchKind::Bridge(args) => crate::bench_bridge::main(&args),
         BenchKind::All { output, samples } => crate::bench_all::run(samples, output.as_deref()),
         BenchKind::Stage(args) => crate::bench_transport::stage(args),
         BenchKind::Peer {

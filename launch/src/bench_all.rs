@@ -1,4 +1,4 @@
-//! `echelon bench all`: the latency, estimator and simulator benches in one
+//! `echelon bench all`: the latency, bridge, estimator and simulator benches in one
 //! run, as one markdown document (what the README's Performance section shows).
 
 use std::path::Path;
@@ -14,6 +14,12 @@ pub fn run(samples: usize, output: Option<&Path>) -> Result<()> {
         particles: 100,
         json: false,
     })?;
+    eprintln!("echelon bench all: bridge");
+    let bridge = crate::bench_bridge::run(&crate::bench_bridge::BridgeArgs {
+        samples: (samples / 20).max(100),
+        rate_hz: 500.0,
+        json: false,
+    })?;
     eprintln!("echelon bench all: estimator");
     let estimator = crate::bench::estimator_rows(&[1000, 6000, 100_000], 200);
     eprintln!("echelon bench all: simulator");
@@ -21,6 +27,8 @@ pub fn run(samples: usize, output: Option<&Path>) -> Result<()> {
 
     let mut md = String::from("## echelon bench all\n\n### Latency\n\n");
     md.push_str(&bench_latency::table(&latency));
+    md.push_str("\n### Between computers (the bridge, on loopback)\n\n");
+    md.push_str(&crate::bench_bridge::table(&bridge));
     md.push_str("\n### Particle filter (one core)\n\n| L | step µs (p50) | ns / particle |\n|---|---|---|\n");
     for r in &estimator {
         md.push_str(&format!(

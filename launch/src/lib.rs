@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod bench_all;
+pub mod bench_bridge;
 pub mod bench_latency;
 pub mod bench_recorder;
 pub mod bench_sim;

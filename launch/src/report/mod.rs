@@ -41,6 +41,48 @@ pub struct Recording {
 
 use recorder::read_raw as decode;
 
+impl Recording {
+    /// The part of the recording from `from_s` to `to_s` of its time (seconds
+    /// after its first ground truth): to judge a stretch of a run, such as the
+    /// recovery after a fault. The manifest comes along.
+    pub fn window(&self, from_s: f64, to_s: f64) -> Recording {
+        let t0 = self.truths.first().map_or(0, |t| t.header.stamp_ns);
+        let inside = |stamp: u64| {
+            let t = stamp.saturating_sub(t0) as f64 * 1e-9;
+            t >= from_s && t <= to_s
+        };
+        fn keep<T: Copy>(
+            map: &BTreeMap<String, Vec<T>>,
+            inside: &dyn Fn(&T) -> bool,
+        ) -> BTreeMap<String, Vec<T>> {
+            map.iter()
+                .map(|(k, v)| (k.clone(), v.iter().copied().filter(|m| inside(m)).collect()))
+                .collect()
+        }
+        Recording {
+            manifest: self.manifest.clone(),
+            manifest_problem: self.manifest_problem.clone(),
+            truncated: self.truncated,
+            truths: self
+                .truths
+                .iter()
+                .filter(|t| inside(t.header.stamp_ns))
+                .copied()
+                .collect(),
+            commands: keep(&self.commands, &|m| inside(m.header.stamp_ns)),
+            detections: keep(&self.detections, &|m| inside(m.header.stamp_ns)),
+            estimates: keep(&self.estimates, &|m| inside(m.header.stamp_ns)),
+            formation_references: self
+                .formation_references
+                .iter()
+                .filter(|m| inside(m.header.stamp_ns))
+                .copied()
+                .collect(),
+            messages: self.messages,
+        }
+    }
+}
+
 /// Reads `path`. Errors only if the file cannot be read or is not MCAP at all.
 pub fn read(path: &Path) -> Result<Recording> {
     let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
