@@ -10,6 +10,7 @@
 mod support;
 
 mod bench;
+mod bridge;
 mod distributed;
 mod hokuyo;
 mod leader_follower;

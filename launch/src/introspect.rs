@@ -68,6 +68,10 @@ macro_rules! with_message_type {
                 type $t = GroundTruth;
                 $body
             }
+            n if n == BridgeStatus::TYPE_NAME => {
+                type $t = BridgeStatus;
+                $body
+            }
             n if n == demo::Stamp::TYPE_NAME => {
                 type $t = demo::Stamp;
                 $body

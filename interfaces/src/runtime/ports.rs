@@ -158,7 +158,13 @@ impl<T: Message + Debug> Publication<T> {
     /// (`T`'s raw bytes, see [`RawMessage`]), header included: the original
     /// source and sequence number travel with it (the bridge). `Ok(None)` if
     /// `bytes` is not one `T` long; nothing is sent then.
-    pub fn forward_raw(&mut self, bytes: &[u8]) -> Result<Option<usize>, RuntimeError>
+    /// `adjust` may change the message before it is sent (the bridge moves
+    /// a stamp onto this host's clock).
+    pub fn forward_raw(
+        &mut self,
+        bytes: &[u8],
+        adjust: impl FnOnce(&mut T),
+    ) -> Result<Option<usize>, RuntimeError>
     where
         T: RawMessage,
     {
@@ -170,7 +176,8 @@ impl<T: Message + Debug> Publication<T> {
             return Ok(None);
         }
         // SAFETY: raw_write initialised the whole payload with a valid `T`.
-        let sample = unsafe { sample.assume_init() };
+        let mut sample = unsafe { sample.assume_init() };
+        adjust(sample.payload_mut());
         let delivered = sample
             .send()
             .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;

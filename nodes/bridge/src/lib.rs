@@ -283,11 +283,16 @@ pub struct FrameHeader {
     pub seq: u64,
     /// When the exporting bridge sent it, ns of its wall clock.
     pub sent_ns: u64,
+    /// The exporting host's wall clock minus its monotonic clock, ns: with
+    /// the receiver's own offset it turns a stamp of the sender's monotonic
+    /// clock into one of the receiver's (hosts with synchronised wall clocks;
+    /// see [`restamp`]).
+    pub clock_offset_ns: i64,
 }
 
 /// `"ECB1"`: echelon bridge frame, version 1.
 pub const FRAME_MAGIC: [u8; 4] = *b"ECB1";
-pub const FRAME_HEADER_LEN: usize = 4 + 3 * 8;
+pub const FRAME_HEADER_LEN: usize = 4 + 4 * 8;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum FrameError {
@@ -308,6 +313,7 @@ impl FrameHeader {
         out[4..12].copy_from_slice(&self.fingerprint.to_le_bytes());
         out[12..20].copy_from_slice(&self.seq.to_le_bytes());
         out[20..28].copy_from_slice(&self.sent_ns.to_le_bytes());
+        out[28..36].copy_from_slice(&self.clock_offset_ns.to_le_bytes());
     }
 
     /// Splits `frame` into its header and the message bytes, checking the
@@ -333,6 +339,7 @@ impl FrameHeader {
             fingerprint: word(4),
             seq: word(12),
             sent_ns: word(20),
+            clock_offset_ns: word(28) as i64,
         };
         if header.fingerprint != fingerprint {
             return Err(FrameError::Type {
@@ -453,6 +460,18 @@ impl TopicCounters {
     pub fn stats(&self) -> &BridgeTopicStats {
         &self.stats
     }
+}
+
+/// A real-time stamp of the sending host's monotonic clock as a stamp of the
+/// receiving host's: both hosts' monotonic clocks start at their boot, so
+/// they are compared through their wall clocks (`offset` = wall − monotonic
+/// on each side), which multi-robot setups keep in sync (chrony, NTP). On
+/// one host the offsets are equal and the stamp is unchanged. Lockstep stamps
+/// are the simulator's time and are never translated.
+pub fn restamp(stamp_ns: u64, sender_offset_ns: i64, receiver_offset_ns: i64) -> u64 {
+    let shifted =
+        i128::from(stamp_ns) + i128::from(sender_offset_ns) - i128::from(receiver_offset_ns);
+    shifted.clamp(0, i128::from(u64::MAX)) as u64
 }
 
 /// Where the drill (`outage`) stands at stack time `now_ns`: true while the

@@ -97,6 +97,7 @@ pub fn run(rt: &Runtime, params: &BridgeParams) -> Result<LoopExit, BridgeError>
         link: None,
         peers: 0,
         exports: params.export.len(),
+        lockstep: rt.mode() == Mode::Lockstep,
     };
     bridge.open_link()?;
     rt.ready();
@@ -195,6 +196,8 @@ struct Bridge<'a> {
     peers: usize,
     /// How many routes are exports (they come first; imports follow).
     exports: usize,
+    /// Stamps are the simulator's time: never translated between hosts.
+    lockstep: bool,
 }
 
 impl Bridge<'_> {
@@ -418,6 +421,7 @@ impl Bridge<'_> {
                     fingerprint: p.fingerprint(),
                     seq: self.counters[i].stats().sent,
                     sent_ns: wall_ns(),
+                    clock_offset_ns: clock_offset_ns(),
                 };
                 let mut head = [0u8; FRAME_HEADER_LEN];
                 header.encode(&mut head);
@@ -493,7 +497,9 @@ impl Bridge<'_> {
                                 p.open(rt)?;
                                 counters.set_alive(true);
                             }
-                            match p.forward(body)? {
+                            let restamp = (!self.lockstep)
+                                .then(|| (header.clock_offset_ns, clock_offset_ns()));
+                            match p.forward(body, restamp)? {
                                 Some(_) => counters.sent(),
                                 None => counters.rejected(),
                             }
@@ -564,6 +570,11 @@ fn bridge_of(route: &Route) -> &str {
         .unwrap_or("?")
 }
 
+/// This host's wall clock minus its monotonic clock, ns.
+fn clock_offset_ns() -> i64 {
+    (i128::from(wall_ns()) - i128::from(monotonic_ns())) as i64
+}
+
 /// The wall clock, ns since the epoch: frames carry it so the receiver can
 /// tell their one-way latency (it never reaches a recording).
 fn wall_ns() -> u64 {
@@ -596,7 +607,13 @@ trait ImportPort {
     fn close(&mut self);
     fn is_open(&self) -> bool;
     /// Publishes one message from its raw bytes; `None` if the length is wrong.
-    fn forward(&mut self, bytes: &[u8]) -> Result<Option<usize>, RuntimeError>;
+    /// With `restamp` = (sender's, our) wall − monotonic offsets, the stamp is
+    /// moved onto this host's clock.
+    fn forward(
+        &mut self,
+        bytes: &[u8],
+        restamp: Option<(i64, i64)>,
+    ) -> Result<Option<usize>, RuntimeError>;
     fn fingerprint(&self) -> u64;
     fn message_len(&self) -> usize;
 }
@@ -639,9 +656,18 @@ impl<T: RawMessage + Debug> ImportPort for Imported<T> {
     fn is_open(&self) -> bool {
         self.publication.is_some()
     }
-    fn forward(&mut self, bytes: &[u8]) -> Result<Option<usize>, RuntimeError> {
+    fn forward(
+        &mut self,
+        bytes: &[u8],
+        restamp: Option<(i64, i64)>,
+    ) -> Result<Option<usize>, RuntimeError> {
         match self.publication.as_mut() {
-            Some(p) => p.forward_raw(bytes),
+            Some(p) => p.forward_raw(bytes, |m| {
+                if let Some((sender, receiver)) = restamp {
+                    let header = m.header_mut();
+                    header.stamp_ns = crate::restamp(header.stamp_ns, sender, receiver);
+                }
+            }),
             None => Ok(None),
         }
     }

@@ -85,6 +85,7 @@ fn frames_round_trip_and_refuse_what_does_not_fit() {
         fingerprint: 0x1234_5678_9abc_def0,
         seq: 41,
         sent_ns: 1_700_000_000_000_000_000,
+        clock_offset_ns: -5,
     };
     let mut frame = vec![0u8; FRAME_HEADER_LEN];
     let mut head = [0u8; FRAME_HEADER_LEN];
@@ -158,4 +159,16 @@ fn the_outage_window_is_in_stack_time() {
     assert!(in_outage(o, 41_900_000_000));
     assert!(!in_outage(o, 42_000_000_000));
     assert!(!in_outage(None, 41_000_000_000));
+}
+
+#[test]
+fn stamps_cross_hosts_through_their_wall_clocks() {
+    // Sender booted 100 s after the epoch of its wall clock; receiver 40 s.
+    let (sender, receiver) = (100_000_000_000i64, 40_000_000_000i64);
+    // Stamped 5 s after the sender's boot = 105 s wall = 65 s of the receiver.
+    assert_eq!(restamp(5_000_000_000, sender, receiver), 65_000_000_000);
+    // One host: unchanged.
+    assert_eq!(restamp(123, sender, sender), 123);
+    // Never below zero.
+    assert_eq!(restamp(1, 0, 10), 0);
 }

@@ -1,0 +1,164 @@
+//! The bridge against the real protocol: a Zenoh peer in this test sends it
+//! frames on the wire, good and bad, and the stack's shared memory shows what
+//! got through (DESIGN §9).
+
+use std::process::Command;
+use std::time::Duration;
+
+use interfaces::msg::{
+    BaseState, BridgeStatus, BridgeTopicStats, Header, raw_bytes, type_fingerprint,
+};
+use interfaces::runtime::monotonic_ns;
+use interfaces::topic::names;
+use zenoh::Wait;
+
+use crate::support::{self, LaunchedStack, unique_domain, wait_until};
+
+const WAIT: Duration = Duration::from_secs(20);
+
+/// A frame as the exporting bridge writes it (nodes/bridge, `FrameHeader`).
+fn frame(fingerprint: u64, seq: u64, clock_offset_ns: i64, body: &[u8]) -> Vec<u8> {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    let mut head = [0u8; bridge::FRAME_HEADER_LEN];
+    bridge::FrameHeader {
+        fingerprint,
+        seq,
+        sent_ns: wall,
+        clock_offset_ns,
+    }
+    .encode(&mut head);
+    let mut out = head.to_vec();
+    out.extend_from_slice(body);
+    out
+}
+
+fn this_hosts_clock_offset() -> i64 {
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i128;
+    (wall - monotonic_ns() as i128) as i64
+}
+
+#[test]
+fn a_bridge_publishes_whole_messages_only_and_counts_what_it_refused() {
+    let domain = unique_domain("bridge");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let rt = support::test_runtime(&domain, "test");
+    let base = rt.subscribe(&names::BASE.of("leader")).unwrap();
+    let status = rt.subscribe(&names::BRIDGE_STATUS.of("b")).unwrap();
+
+    let mut node = Command::new(support::echelon());
+    node.args(["node", "bridge", "--name", "b-bridge", "--domain"])
+        .arg(domain.name())
+        .arg("--params")
+        .arg(format!(
+            "name = \"b\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\nstatus_interval_ms = 50\n\
+             import = [{{ from = \"x\", topics = [\"leader/base\"] }}]"
+        ));
+    let mut bridge = LaunchedStack::spawn(node);
+
+    // This test is bridge "x": it offers leader/base, and the bridge opens
+    // the topic's publisher in the domain.
+    let mut config = zenoh::Config::default();
+    config
+        .insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+        .unwrap();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    let session = zenoh::open(config).wait().unwrap();
+    let _offer = session
+        .liveliness()
+        .declare_token("echelon/alive/x/leader/base")
+        .wait()
+        .unwrap();
+    assert!(
+        wait_until(WAIT, || base.port_counts().0 == 1),
+        "the bridge never opened leader/base: {:#?}",
+        bridge.drain_log()
+    );
+
+    let fingerprint = type_fingerprint::<BaseState>();
+    let offset = this_hosts_clock_offset();
+    let mut good = BaseState::default();
+    let stamp = monotonic_ns();
+    good.header = Header::new(stamp);
+    good.header.seq = 7;
+    let body = raw_bytes(&good);
+    let publisher = session
+        .declare_publisher("echelon/data/x/leader/base")
+        .wait()
+        .unwrap();
+    let bad: Vec<Vec<u8>> = vec![
+        b"hello".to_vec(),                                      // no frame at all
+        frame(fingerprint ^ 1, 0, offset, body),                // another message type
+        frame(fingerprint, 1, offset, &body[..body.len() - 1]), // one byte short
+        {
+            let mut f = frame(fingerprint, 2, offset, body);
+            f[0] = b'X'; // another protocol
+            f
+        },
+    ];
+    // The good one goes last: once it is through, the bad ones were handled.
+    let mut received = Vec::new();
+    let delivered = wait_until(WAIT, || {
+        for f in &bad {
+            publisher.put(f.clone()).wait().unwrap();
+        }
+        publisher
+            .put(frame(fingerprint, 3, offset, body))
+            .wait()
+            .unwrap();
+        base.for_each(|m| received.push(*m)).unwrap();
+        !received.is_empty()
+    });
+    assert!(
+        delivered,
+        "no message came through: {:#?}",
+        bridge.drain_log()
+    );
+    for m in &received {
+        assert_eq!(m.header.seq, 7, "the header travels as it was sent");
+        assert!(
+            m.header.stamp_ns.abs_diff(stamp) < 1_000_000,
+            "on one host the stamp stays (within the clock offsets' jitter)"
+        );
+        assert_eq!(
+            raw_bytes(m)[8..],
+            body[8..],
+            "the rest of the message is untouched"
+        );
+    }
+
+    // The status counts the refused frames and the good ones.
+    let mut stats = None::<BridgeTopicStats>;
+    let counted = wait_until(WAIT, || {
+        status
+            .for_each(|s: &BridgeStatus| {
+                stats = s
+                    .topics()
+                    .iter()
+                    .find(|t| t.topic.as_str() == "leader/base")
+                    .copied();
+            })
+            .unwrap();
+        stats.is_some_and(|t| t.rejected >= 4 && t.sent >= 1)
+    });
+    let stats = stats.expect("no bridge status");
+    assert!(counted, "status: {stats:?}");
+    assert_eq!(stats.direction, BridgeTopicStats::IMPORT);
+    assert_eq!(stats.alive, 1);
+    drop(publisher);
+    let _ = session.close().wait();
+    bridge.interrupt();
+    let exit = bridge.wait_exit(WAIT).expect("the bridge did not stop");
+    assert!(exit.success(), "the bridge failed: {:#?}", bridge.log);
+}
