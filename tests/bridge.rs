@@ -127,9 +127,9 @@ fn a_bridge_publishes_whole_messages_only_and_counts_what_it_refused() {
     );
     for m in &received {
         assert_eq!(m.header.seq, 7, "the header travels as it was sent");
-        assert!(
-            m.header.stamp_ns.abs_diff(stamp) < 1_000_000,
-            "on one host the stamp stays (within the clock offsets' jitter)"
+        assert_eq!(
+            m.header.stamp_ns, stamp,
+            "on one host the stamp stays as it was"
         );
         assert_eq!(
             raw_bytes(m)[8..],

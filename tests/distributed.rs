@@ -150,8 +150,12 @@ fn a_two_second_cut_between_leader_and_follower_is_reported_survived_and_recover
         f1_stale.len()
     );
     let (first, last) = (f1_stale[0], f1_stale[f1_stale.len() - 1]);
+    eprintln!(
+        "cut at {CUT_AT_S} s for {CUT_FOR_S} s: f1's leader input stale on {} ticks, {first:.2} s to {last:.2} s",
+        f1_stale.len()
+    );
     assert!(
-        first >= CUT_AT_S && first <= CUT_AT_S + 1.0,
+        (CUT_AT_S..=CUT_AT_S + 1.0).contains(&first),
         "f1's leader input went stale at {first:.2} s, the cut began at {CUT_AT_S} s"
     );
     assert!(
@@ -169,6 +173,11 @@ fn a_two_second_cut_between_leader_and_follower_is_reported_survived_and_recover
     let recovered = echelon::report::analyse(&after);
     let f1 = &recovered.robots["f1"];
     let within = f1.formation_within_0_2m_free.unwrap();
+    eprintln!(
+        "after the cut: f1 within 0.2 m on {:.1} % of free-space samples, error p50 {:?}",
+        within * 100.0,
+        f1.formation_error_m.as_ref().map(|e| e.p50)
+    );
     assert!(
         within >= 0.8,
         "after the cut, only {:.0} % of f1's free-space samples are within 0.2 m",

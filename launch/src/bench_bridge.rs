@@ -147,9 +147,9 @@ fn measure(args: &BridgeArgs, dir: &Path) -> Result<BridgeBench> {
     // Wait until the far side has the bridge's publisher and a message crosses.
     let deadline = Instant::now() + SETUP_TIMEOUT;
     loop {
-        let stamp = monotonic_ns();
+        let (seq, stamp) = (source.next_seq(), monotonic_ns());
         source.publish(&stamped(stamp))?;
-        if receive(&bridged, stamp)?.is_some() {
+        if receive(&bridged, seq, stamp)?.is_some() {
             break;
         }
         if Instant::now() >= deadline {
@@ -171,15 +171,16 @@ fn measure(args: &BridgeArgs, dir: &Path) -> Result<BridgeBench> {
         let mut sent = 0usize;
         while times.len() < args.samples {
             next += period;
-            let stamp = monotonic_ns();
+            let (seq, stamp) = (source.next_seq(), monotonic_ns());
             source.publish(&stamped(stamp))?;
-            match receive(through, stamp)? {
+            match receive(through, seq, stamp)? {
                 Some(ns) if sent >= warmup => times.push(ns),
                 Some(_) => {}
                 None => lost += 1,
             }
             other.for_each(|_| {})?;
             sent += 1;
+
             if let Some(pause) = next.checked_duration_since(Instant::now()) {
                 std::thread::sleep(pause);
             }
@@ -203,13 +204,14 @@ fn stamped(stamp_ns: u64) -> BaseState {
     state
 }
 
-/// Waits for the message stamped `stamp` on `input`; its one-way latency, ns.
-fn receive(input: &Subscription<BaseState>, stamp: u64) -> Result<Option<u64>> {
+/// Waits for message `seq` (sent at `stamp`) on `input`; its one-way latency,
+/// ns. By sequence number: the header's seq travels unchanged.
+fn receive(input: &Subscription<BaseState>, seq: u64, stamp: u64) -> Result<Option<u64>> {
     let start = Instant::now();
     loop {
         let mut arrived = None;
         input.for_each(|m| {
-            if m.header.stamp_ns == stamp {
+            if m.header.seq == seq {
                 arrived = Some(monotonic_ns());
             }
         })?;

@@ -462,13 +462,22 @@ impl TopicCounters {
     }
 }
 
+/// Offsets closer than this are one clock read twice (the same host), not two
+/// hosts' clocks: two computers' boot times almost never fall within 1 ms, and
+/// if they do, the error is below 1 ms.
+pub const SAME_CLOCK_NS: u64 = 1_000_000;
+
 /// A real-time stamp of the sending host's monotonic clock as a stamp of the
 /// receiving host's: both hosts' monotonic clocks start at their boot, so
 /// they are compared through their wall clocks (`offset` = wall − monotonic
 /// on each side), which multi-robot setups keep in sync (chrony, NTP). On
-/// one host the offsets are equal and the stamp is unchanged. Lockstep stamps
+/// one host the offsets differ only by when they were read (well under
+/// [`SAME_CLOCK_NS`]) and the stamp is left exactly as it was. Lockstep stamps
 /// are the simulator's time and are never translated.
 pub fn restamp(stamp_ns: u64, sender_offset_ns: i64, receiver_offset_ns: i64) -> u64 {
+    if sender_offset_ns.abs_diff(receiver_offset_ns) < SAME_CLOCK_NS {
+        return stamp_ns;
+    }
     let shifted =
         i128::from(stamp_ns) + i128::from(sender_offset_ns) - i128::from(receiver_offset_ns);
     shifted.clamp(0, i128::from(u64::MAX)) as u64

@@ -167,8 +167,9 @@ fn stamps_cross_hosts_through_their_wall_clocks() {
     let (sender, receiver) = (100_000_000_000i64, 40_000_000_000i64);
     // Stamped 5 s after the sender's boot = 105 s wall = 65 s of the receiver.
     assert_eq!(restamp(5_000_000_000, sender, receiver), 65_000_000_000);
-    // One host: unchanged.
+    // One host: unchanged, even though its offset was read at two instants.
     assert_eq!(restamp(123, sender, sender), 123);
+    assert_eq!(restamp(123, sender, sender + 800), 123);
     // Never below zero.
-    assert_eq!(restamp(1, 0, 10), 0);
+    assert_eq!(restamp(1, 0, 10_000_000), 0);
 }
