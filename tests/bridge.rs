@@ -162,3 +162,90 @@ fn a_bridge_publishes_whole_messages_only_and_counts_what_it_refused() {
     let exit = bridge.wait_exit(WAIT).expect("the bridge did not stop");
     assert!(exit.success(), "the bridge failed: {:#?}", bridge.log);
 }
+
+#[test]
+fn a_bridge_reconnects_by_itself_when_the_far_side_crashes_and_restarts() {
+    let domain = unique_domain("rebridge");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    // The leader's bridge listens and is restarted when it dies; the
+    // follower's connects to it, as in launch/robot/*.toml.
+    let manifest = support::write_manifest(
+        &format!("rebridge-{port}"),
+        &format!(
+            r#"name = "rebridge"
+mode = "realtime"
+
+[process.leader-bridge]
+kind = "bridge"
+restart = {{ policy = "on-failure", max_restarts = 3, backoff_ms = 200, max_backoff_ms = 1000 }}
+[process.leader-bridge.params]
+name = "leader"
+listen = ["tcp/127.0.0.1:{port}"]
+export = ["leader/base"]
+lease_ms = 500
+
+[process.f1-bridge]
+kind = "bridge"
+domain = "f1"
+after = ["leader-bridge"]
+[process.f1-bridge.params]
+name = "f1"
+connect = ["tcp/127.0.0.1:{port}"]
+import = [{{ from = "leader", topics = ["leader/base"] }}]
+lease_ms = 500
+"#
+        ),
+    );
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let near = support::test_runtime(&domain, "test-leader");
+    let far_domain = domain.sub("f1").unwrap();
+    let far = support::test_runtime(&far_domain, "test-f1");
+    let mut source = near.publish(&names::BASE.of("leader")).unwrap();
+    let sink = far.subscribe(&names::BASE.of("leader")).unwrap();
+
+    // Sends until a message sent from now on arrives on the far side.
+    let mut crosses = |source: &mut interfaces::runtime::Publication<BaseState>| {
+        let first = source.next_seq();
+        wait_until(WAIT, || {
+            source.publish(&BaseState::default()).unwrap();
+            let mut arrived = false;
+            sink.for_each(|m| arrived |= m.header.seq >= first).unwrap();
+            arrived
+        })
+    };
+    assert!(
+        crosses(&mut source),
+        "nothing crossed: {:#?}",
+        stack.drain_log()
+    );
+
+    let pid: i32 = stack
+        .drain_log()
+        .iter()
+        .find_map(|line| {
+            let (_, rest) = line.split_once("leader-bridge ready (pid ")?;
+            rest.split(')').next()?.parse().ok()
+        })
+        .expect("no `leader-bridge ready (pid N)` line");
+    // SAFETY: kill(2) on a process this test's stack started.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    assert!(
+        wait_until(WAIT, || !support::pid_alive(pid as u32)),
+        "the leader's bridge did not die"
+    );
+
+    // The supervisor restarts the leader's bridge; the follower's reconnects
+    // by itself, the offer returns, and messages cross again.
+    assert!(
+        crosses(&mut source),
+        "nothing crossed after the restart: {:#?}",
+        stack.drain_log()
+    );
+    stack.interrupt();
+    let exit = stack.wait_exit(WAIT).expect("the stack did not stop");
+    assert!(exit.success(), "the stack failed: {:#?}", stack.log);
+}

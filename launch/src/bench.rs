@@ -176,6 +176,20 @@ pub enum BenchKind {
     },
 }
 
+/// Prints `value` as pretty JSON, or as its `table`.
+pub(crate) fn print_result<T: Serialize>(
+    json: bool,
+    value: &T,
+    table: fn(&T) -> String,
+) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(value)?);
+    } else {
+        print!("{}", table(value));
+    }
+    Ok(())
+}
+
 /// Latency percentiles of one series, µs.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Percentiles {
@@ -430,7 +444,8 @@ fn uds_pingpong(size: usize, samples: usize) -> Result<Vec<u64>> {
     Ok(latencies)
 }
 
-fn runtime(domain: &Domain, name: &str) -> Result<Runtime> {
+/// A bench process's membership of `domain`, in real time.
+pub(crate) fn runtime(domain: &Domain, name: &str) -> Result<Runtime> {
     Ok(Runtime::start(RuntimeConfig {
         name: name.to_owned(),
         domain: domain.clone(),

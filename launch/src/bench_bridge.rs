@@ -16,13 +16,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use interfaces::msg::{BaseState, Header};
-use interfaces::runtime::{
-    Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig, Subscription, monotonic_ns,
-};
+use interfaces::runtime::{Domain, Subscription, monotonic_ns};
 use interfaces::topic::names;
 use serde::Serialize;
 
-use crate::bench::Percentiles;
+use crate::bench::{Percentiles, runtime};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct BridgeArgs {
@@ -74,15 +72,6 @@ connect = ["tcp/127.0.0.1:{port}"]
 import = [{{ from = "a", topics = ["leader/base"] }}]
 "#
     )
-}
-
-fn runtime(domain: &Domain, name: &str) -> Result<Runtime> {
-    Ok(Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Realtime,
-        realtime: RealtimeSettings::default(),
-    })?)
 }
 
 /// The stack of the two bridges, stopped (SIGINT, then reaped) when dropped.
@@ -254,11 +243,5 @@ pub fn table(b: &BridgeBench) -> String {
 }
 
 pub fn main(args: &BridgeArgs) -> Result<()> {
-    let bench = run(args)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&bench)?);
-    } else {
-        print!("{}", table(&bench));
-    }
-    Ok(())
+    crate::bench::print_result(args.json, &run(args)?, table)
 }

@@ -702,11 +702,5 @@ pub fn table(b: &LatencyBench) -> String {
 }
 
 pub fn main(args: &LatencyArgs) -> Result<()> {
-    let bench = run(args)?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&bench)?);
-    } else {
-        print!("{}", table(&bench));
-    }
-    Ok(())
+    crate::bench::print_result(args.json, &run(args)?, table)
 }

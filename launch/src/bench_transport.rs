@@ -28,8 +28,8 @@ use anyhow::{Context, Result, bail};
 use interfaces::ZeroCopySend;
 use interfaces::msg::{Header, Message};
 use interfaces::runtime::{
-    Domain, Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, RealtimeSettings, Runtime,
-    RuntimeConfig, Subscription, Wake, monotonic_ns,
+    Domain, Flow, LoopError, LoopExit, LoopSpec, Publication, Runtime, Subscription, Wake,
+    monotonic_ns,
 };
 use interfaces::topic::{Qos, TopicName};
 use serde::Serialize;
@@ -199,15 +199,6 @@ fn stage_args(transport: &str, sizes: &[usize], index: usize, echo: bool) -> Vec
     args
 }
 
-fn bench_runtime(domain: &Domain, name: &str) -> Result<Runtime> {
-    Ok(Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Realtime,
-        realtime: RealtimeSettings::default(),
-    })?)
-}
-
 /// Evaluates `body` with the type alias `$t` naming the blob of `size` bytes
 /// (`sweep` picks the sweep's 96-byte type over the chain's).
 macro_rules! with_blob {
@@ -298,7 +289,7 @@ fn iox_chain(
 ) -> Result<ChainTimes> {
     let domain = Domain::generate("bench-chain");
     let result = (|| {
-        let rt = bench_runtime(&domain, "bench-source")?;
+        let rt = crate::bench::runtime(&domain, "bench-source")?;
         let mut stages = Stages(Vec::new());
         for i in 1..sizes.len() {
             let mut args = stage_args("iceoryx2", sizes, i, echo);
@@ -510,7 +501,7 @@ pub fn stage(args: StageArgs) -> Result<()> {
     match args.transport {
         Transport::Iceoryx2 => {
             let domain = Domain::new(args.domain.as_deref().unwrap_or_default())?;
-            let rt = bench_runtime(&domain, &format!("bench-stage-{}", args.index))?;
+            let rt = crate::bench::runtime(&domain, &format!("bench-stage-{}", args.index))?;
             with_blob!(args.in_size, args.echo, I => {
                 let input: Subscription<I> = rt.subscribe(&topic::<I>(args.index - 1))?;
                 with_blob!(args.out_size, args.echo, O => {

@@ -499,7 +499,7 @@ fn load_str_reports_the_given_path() {
     .unwrap_err();
     assert_eq!(
         error.to_string(),
-        "launch/bad.toml:5: process.t: unknown key `rate` (expected one of kind, robot, after, required, \
+        "launch/bad.toml:5: process.t: unknown key `rate` (expected one of kind, robot, domain, after, required, \
          ends_stack, ready_timeout_s, restart, realtime, enabled, params)"
     );
 }
@@ -509,5 +509,27 @@ fn load_str_reports_the_given_path() {
 fn print_fixture_messages() {
     for name in fixture_names("invalid-") {
         println!("{}", load_fixture(&name, &[]).unwrap_err());
+    }
+}
+
+#[test]
+fn a_process_domain_is_kept_and_a_bad_one_is_refused_at_its_line() {
+    let text = |domain: &str| {
+        format!(
+            "name = \"x\"\n\n[process.t]\nkind = \"ticker\"\ndomain = \"{domain}\"\nparams = {{ rate_hz = 1.0 }}\n"
+        )
+    };
+    let ok = load_str(Path::new("d.toml"), text("f1"), &[], KINDS).unwrap();
+    assert_eq!(ok.processes[0].domain.as_deref(), Some("f1"));
+    // It survives the round trip to the children.
+    let again = load_str(Path::new("d.toml"), ok.to_toml_string(), &[], KINDS).unwrap();
+    assert_eq!(again, ok);
+    for bad in ["f_1", "", "a-very-long-name"] {
+        let error = load_str(Path::new("d.toml"), text(bad), &[], KINDS).unwrap_err();
+        let message = error.to_string();
+        assert!(
+            message.starts_with("d.toml:5: process.t.domain"),
+            "{bad:?}: {message}"
+        );
     }
 }

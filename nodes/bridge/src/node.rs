@@ -60,6 +60,9 @@ fn zenoh_err(action: &'static str) -> impl Fn(zenoh::Error) -> BridgeError {
     }
 }
 
+/// How long after a failed reopening the bridge tries again.
+const REOPEN_BACKOFF_NS: u64 = 1_000_000_000;
+
 /// How often offers, the outage and the status are looked at.
 const HOUSEKEEPING: Duration = Duration::from_millis(20);
 
@@ -98,6 +101,7 @@ pub fn run(rt: &Runtime, params: &BridgeParams) -> Result<LoopExit, BridgeError>
         peers: 0,
         exports: params.export.len(),
         lockstep: rt.mode() == Mode::Lockstep,
+        next_reopen_ns: 0,
     };
     bridge.open_link()?;
     rt.ready();
@@ -198,6 +202,8 @@ struct Bridge<'a> {
     exports: usize,
     /// Stamps are the simulator's time: never translated between hosts.
     lockstep: bool,
+    /// After a failed reopening, when to try again (monotonic ns).
+    next_reopen_ns: u64,
 }
 
 impl Bridge<'_> {
@@ -335,13 +341,14 @@ impl Bridge<'_> {
                 imports.iter_mut().for_each(|p| p.close());
                 self.counters.iter_mut().for_each(|c| c.set_alive(false));
             }
-            (false, false) => {
+            (false, false) if monotonic_ns() >= self.next_reopen_ns => {
                 tracing::info!(
                     "bridge {}: outage drill over: reopening the link",
                     self.params.name
                 );
                 if let Err(e) = self.open_link() {
-                    tracing::error!("reopening the link: {e} (trying again)");
+                    self.next_reopen_ns = monotonic_ns() + REOPEN_BACKOFF_NS;
+                    tracing::error!("reopening the link: {e} (trying again in 1 s)");
                 }
             }
             _ => {}
@@ -452,10 +459,7 @@ impl Bridge<'_> {
                     route,
                     alive,
                 } if generation == self.generation && self.link.is_some() => {
-                    let Some(p) = route
-                        .checked_sub(self.exports)
-                        .and_then(|j| imports.get_mut(j))
-                    else {
+                    let Some(p) = import_of(imports, self.exports, route) else {
                         continue;
                     };
                     self.counters[route].set_alive(alive);
@@ -480,10 +484,7 @@ impl Bridge<'_> {
                     route,
                     payload,
                 } if generation == self.generation && self.link.is_some() => {
-                    let Some(p) = route
-                        .checked_sub(self.exports)
-                        .and_then(|j| imports.get_mut(j))
-                    else {
+                    let Some(p) = import_of(imports, self.exports, route) else {
                         continue;
                     };
                     let bytes = payload.to_bytes();
@@ -559,6 +560,15 @@ impl Bridge<'_> {
         port.publish(&status)?;
         Ok(())
     }
+}
+
+/// The import port of route `route` (imports follow the `exports` exports).
+fn import_of(
+    imports: &mut [Box<dyn ImportPort>],
+    exports: usize,
+    route: usize,
+) -> Option<&mut Box<dyn ImportPort>> {
+    route.checked_sub(exports).and_then(|j| imports.get_mut(j))
 }
 
 /// The exporting bridge's name of an import route.
