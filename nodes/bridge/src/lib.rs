@@ -110,6 +110,10 @@ pub enum ParamsError {
     Name(String),
     #[error("{list}: {topic:?} is not a topic of the stack (e.g. f1/base, leader/cmd, sim/clock)")]
     UnknownTopic { list: String, topic: String },
+    #[error(
+        "{0}: the simulator's ground truth reaches the recorder and the report only, never another computer"
+    )]
+    Truth(String),
     #[error("{topic:?} is listed twice (in {first} and in {second})")]
     Duplicate {
         topic: String,
@@ -172,11 +176,17 @@ impl BridgeParams {
                     .map(move |t| (t.as_str(), format!("import from {}", i.from)))
             }));
         for (topic, list) in lists {
-            if topic::parse(topic).is_none() {
-                return Err(ParamsError::UnknownTopic {
-                    list,
-                    topic: topic.to_owned(),
-                });
+            match topic::parse(topic) {
+                None => {
+                    return Err(ParamsError::UnknownTopic {
+                        list,
+                        topic: topic.to_owned(),
+                    });
+                }
+                Some((topic::TopicKind::Truth, _)) => {
+                    return Err(ParamsError::Truth(topic.to_owned()));
+                }
+                Some(_) => {}
             }
             if let Some((_, first)) = seen.iter().find(|(t, _)| *t == topic) {
                 return Err(ParamsError::Duplicate {

@@ -710,7 +710,8 @@ fn with_topic<V: TopicVisitor>(name: &str, v: V) -> Option<V::Out> {
         K::Reference => v.visit(names::REFERENCE.of(robot)),
         K::ControlStatus => v.visit(names::CONTROL_STATUS.of(robot)),
         K::Clock => v.visit(names::CLOCK.name()),
-        K::Truth => v.visit(names::TRUTH.name()),
+        // The simulator's ground truth never leaves it (see `ParamsError::Truth`).
+        K::Truth => return None,
         K::FleetPose => v.visit(names::FLEET_POSE.of(robot)),
         K::FleetReference => v.visit(names::FLEET_REFERENCE.name()),
     })

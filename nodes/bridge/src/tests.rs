@@ -38,6 +38,18 @@ fn unknown_keys_and_topics_are_refused_by_name() {
 }
 
 #[test]
+fn the_ground_truth_never_crosses() {
+    let mut p = params(FOLLOWER);
+    p.export.push(
+        interfaces::topic::names::CLOCK
+            .name()
+            .to_string()
+            .replace("clock", "truth"),
+    );
+    assert!(matches!(p.validate(), Err(ParamsError::Truth(_))));
+}
+
+#[test]
 fn a_topic_both_sent_and_received_is_refused() {
     // It would come back to where it came from, forever.
     let mut p = params(FOLLOWER);
