@@ -208,7 +208,7 @@ lease_ms = 500
     let sink = far.subscribe(&names::BASE.of("leader")).unwrap();
 
     // Sends until a message sent from now on arrives on the far side.
-    let mut crosses = |source: &mut interfaces::runtime::Publication<BaseState>| {
+    let crosses = |source: &mut interfaces::runtime::Publication<BaseState>| {
         let first = source.next_seq();
         wait_until(WAIT, || {
             source.publish(&BaseState::default()).unwrap();
