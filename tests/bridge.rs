@@ -46,11 +46,7 @@ fn this_hosts_clock_offset() -> i64 {
 #[test]
 fn a_bridge_publishes_whole_messages_only_and_counts_what_it_refused() {
     let domain = unique_domain("bridge");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = support::free_loopback_port();
     let rt = support::test_runtime(&domain, "test");
     let base = rt.subscribe(&names::BASE.of("leader")).unwrap();
     let status = rt.subscribe(&names::BRIDGE_STATUS.of("b")).unwrap();
@@ -166,11 +162,7 @@ fn a_bridge_publishes_whole_messages_only_and_counts_what_it_refused() {
 #[test]
 fn a_bridge_reconnects_by_itself_when_the_far_side_crashes_and_restarts() {
     let domain = unique_domain("rebridge");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = support::free_loopback_port();
     // The leader's bridge listens and is restarted when it dies; the
     // follower's connects to it, as in launch/robot/*.toml.
     let manifest = support::write_manifest(

@@ -172,3 +172,14 @@ pub fn write_manifest(name: &str, text: &str) -> PathBuf {
     std::fs::write(&path, text).unwrap();
     path
 }
+
+/// A loopback TCP port free right now (bound and released), for a test's
+/// own network endpoints: fixed ports would collide between tests running at
+/// once.
+pub fn free_loopback_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
