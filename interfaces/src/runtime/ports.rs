@@ -133,25 +133,24 @@ impl<T: Message + Debug> Publication<T> {
         &mut self,
         init: impl FnOnce(&mut std::mem::MaybeUninit<T>),
     ) -> Result<usize, RuntimeError> {
-        let mut sample = self
-            .publisher
-            .loan_uninit()
-            .map_err(|e| RuntimeError::port(&self.topic, "loan a sample", e))?;
-        init(sample.payload_mut());
-        // SAFETY: the caller's contract: `init` initialised the whole payload.
-        let mut sample = unsafe { sample.assume_init() };
-        let header = sample.payload_mut().header_mut();
-        header.seq = self.next_seq;
-        header.source = self.source;
-        let delivered = sample
-            .send()
-            .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;
-        super::alloc::note_sample_sent();
+        let (seq, source) = (self.next_seq, self.source);
+        let stamp_header = |m: &mut T| {
+            let header = m.header_mut();
+            header.seq = seq;
+            header.source = source;
+        };
+        // SAFETY: the caller's contract: `init` initialises the whole payload.
+        let sent = unsafe {
+            self.send_loaned(
+                |sample| {
+                    init(sample);
+                    true
+                },
+                stamp_header,
+            )
+        }?;
         self.next_seq += 1;
-        self.notifier
-            .notify()
-            .map_err(|e| RuntimeError::port(&self.topic, "notify", e))?;
-        Ok(delivered)
+        Ok(sent.unwrap_or(0))
     }
 
     /// Sends a message that was published elsewhere, as its bytes came
@@ -168,16 +167,34 @@ impl<T: Message + Debug> Publication<T> {
     where
         T: RawMessage,
     {
+        // SAFETY: raw_write returns true only once it has written a whole,
+        // valid `T` (`T: RawMessage`: every bit pattern is one).
+        unsafe { self.send_loaned(|sample| crate::msg::raw_write(bytes, sample), adjust) }
+    }
+
+    /// Loans a sample, lets `init` write it (false: nothing is sent), lets
+    /// `finish` change the written message, then sends it and notifies.
+    /// Returns how many subscribers received it, `None` if `init` refused.
+    ///
+    /// # Safety
+    /// When `init` returns true, every byte of the `T` is initialised to a
+    /// valid value.
+    unsafe fn send_loaned(
+        &mut self,
+        init: impl FnOnce(&mut std::mem::MaybeUninit<T>) -> bool,
+        finish: impl FnOnce(&mut T),
+    ) -> Result<Option<usize>, RuntimeError> {
         let mut sample = self
             .publisher
             .loan_uninit()
             .map_err(|e| RuntimeError::port(&self.topic, "loan a sample", e))?;
-        if !crate::msg::raw_write(bytes, sample.payload_mut()) {
+        if !init(sample.payload_mut()) {
             return Ok(None);
         }
-        // SAFETY: raw_write initialised the whole payload with a valid `T`.
+        // SAFETY: the caller's contract: `init` returned true, so the whole
+        // payload is initialised.
         let mut sample = unsafe { sample.assume_init() };
-        adjust(sample.payload_mut());
+        finish(sample.payload_mut());
         let delivered = sample
             .send()
             .map_err(|e| RuntimeError::port(&self.topic, "send", e))?;

@@ -143,6 +143,7 @@ pub fn run(rt: &Runtime, params: &BridgeParams) -> Result<LoopExit, BridgeError>
                     bridge.follow_offers(&exports);
                     if now_mono >= next_status_ns {
                         next_status_ns = now_mono + status_every_ns;
+                        bridge.follow_peers();
                         bridge.publish_status(&mut status_port, rt.now_ns(), &mut scratch)?;
                     }
                 }
@@ -355,7 +356,7 @@ impl Bridge<'_> {
         }
     }
 
-    /// Offers each export while it has a local publisher, and logs link changes.
+    /// Offers each export while it has a local publisher.
     fn follow_offers(&mut self, exports: &[Box<dyn ExportPort>]) {
         let Some(link) = self.link.as_mut() else {
             return;
@@ -379,6 +380,14 @@ impl Bridge<'_> {
                 _ => {}
             }
         }
+    }
+
+    /// Logs links that came up or went down (at status time: asking Zenoh
+    /// for its peers is not for every housekeeping wake).
+    fn follow_peers(&mut self) {
+        let Some(link) = self.link.as_ref() else {
+            return;
+        };
         let peers = link.session.info().peers_zid().wait().count();
         if peers != self.peers {
             if peers > self.peers {
