@@ -118,7 +118,8 @@ pub fn run(
             let mut received = vec![false; robots.len()];
             let mut waiting_since = Instant::now();
             let mut recorded: Option<u64> = None;
-            rt.run_loop(spec.interval(DEADLINE_CHECK), |wake| {
+            let mut held = RecorderHold::default();
+            let exit = rt.run_loop(spec.interval(DEADLINE_CHECK), |wake| {
                 if let Wake::Input(i) = wake {
                     let now = sim.time_ns();
                     cmds[i].for_each(|cmd| {
@@ -149,11 +150,20 @@ pub fn run(
                 }
                 commands.iter_mut().for_each(|c| *c = None);
                 received.iter_mut().for_each(|r| *r = false);
-                wait_for_recorder(&sim, &progress, &mut recorded, deadline)?;
+                held.add(wait_for_recorder(&sim, &progress, &mut recorded, deadline)?);
                 publish_step(&mut sim, &mut robots)?;
                 waiting_since = Instant::now();
                 Ok::<_, RuntimeError>(Flow::Continue)
-            })
+            });
+            if held.steps > 0 {
+                tracing::info!(
+                    "held {} of {} steps for the recorder, {:.3} s in all",
+                    held.steps,
+                    sim.step(),
+                    held.total.as_secs_f64()
+                );
+            }
+            exit
         }
         Mode::Realtime => {
             sim.set_epoch_ns(monotonic_ns());
@@ -194,19 +204,38 @@ pub fn run(
     Ok(exit)
 }
 
+/// How often and how long lockstep steps waited for the recorder: what
+/// recording cost the stack in wall time, reported when the run ends.
+#[derive(Debug, Default)]
+struct RecorderHold {
+    steps: u64,
+    total: Duration,
+}
+
+impl RecorderHold {
+    fn add(&mut self, waited: Duration) {
+        if !waited.is_zero() {
+            self.steps += 1;
+            self.total += waited;
+        }
+    }
+}
+
 /// Lockstep flow control with the recorder: before publishing step k, wait
 /// until it has written step k − window (if a recorder runs at all), so it
 /// never has to drop a message however busy the machine is. Bounded by the
 /// command deadline: a stuck recorder costs a warning, not a hung run.
+/// Returns how long it waited (zero when the recorder was within its window).
 fn wait_for_recorder(
     sim: &Simulation,
     progress: &Subscription<interfaces::msg::Tick>,
     recorded: &mut Option<u64>,
     deadline: Duration,
-) -> Result<(), RuntimeError> {
+) -> Result<Duration, RuntimeError> {
     let window = sim.params().recorder_window_steps;
     let needed = sim.step().saturating_sub(window);
     let start = Instant::now();
+    let mut waited = false;
     loop {
         progress.for_each(|tick| {
             *recorded = Some(recorded.map_or(tick.step, |r| r.max(tick.step)));
@@ -215,15 +244,20 @@ fn wait_for_recorder(
             || sim.step() <= window
             || recorded.is_some_and(|r| r >= needed)
         {
-            return Ok(());
+            return Ok(if waited {
+                start.elapsed()
+            } else {
+                Duration::ZERO
+            });
         }
+        waited = true;
         if start.elapsed() >= deadline {
             tracing::warn!(
                 "step {}: the recorder is more than {window} steps behind (at {:?}); going on",
                 sim.step(),
                 recorded
             );
-            return Ok(());
+            return Ok(start.elapsed());
         }
         progress.wait_for_wakeup(DEADLINE_CHECK)?;
     }

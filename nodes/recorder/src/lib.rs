@@ -688,8 +688,22 @@ impl<W: Write + Seek> Output<W> {
         meta: &Meta,
         value: &S,
     ) -> Result<(), RecordError> {
+        self.json_formatted(channel, meta, value, serde_json::ser::CompactFormatter)
+    }
+
+    /// [`Self::json`] with numbers printed by `formatter`.
+    pub(crate) fn json_formatted<S: Serialize + ?Sized, F: serde_json::ser::Formatter>(
+        &mut self,
+        channel: u16,
+        meta: &Meta,
+        value: &S,
+        formatter: F,
+    ) -> Result<(), RecordError> {
         self.json.clear();
-        serde_json::to_writer(&mut self.json, value)?;
+        value.serialize(&mut serde_json::Serializer::with_formatter(
+            &mut self.json,
+            formatter,
+        ))?;
         let header = MessageHeader {
             channel_id: channel,
             sequence: meta.sequence,

@@ -1,12 +1,17 @@
 //! The IPC glue of the recorder: one subscriber per topic, the lockstep ordering
 //! and flow control, and finishing the file on the way out.
 //!
-//! Lockstep: the recorder wakes on `sim/clock` only; when tick k + L has
-//! arrived (L = `commit_lag_ticks`), every queue is drained and tick k is written
-//! (see `sequencer`), then `recorder/progress` carries tick k. Waking once a tick
-//! rather than once a message (some 25 a tick in Table 5.1) is most of what keeps
-//! the recorder from slowing the stack. The simulator holds its next step while the recorder is more than its
-//! window behind, so no subscriber queue overflows and nothing is lost. Real time:
+//! Lockstep: nothing wakes the recorder; it polls every
+//! `lockstep_poll_interval_ms` of wall time. Once tick k + L has arrived on
+//! `sim/clock` (L = `commit_lag_ticks`), every queue is drained and tick k is
+//! written (see `sequencer`), then `recorder/progress` carries the newest tick
+//! written. Polling rather than waking once a tick (or once a message, some 25 a
+//! tick in Table 5.1) keeps the recorder off the stack's critical path: the
+//! simulator notifies no one more when it publishes a tick, and the recorder
+//! handles several ticks per wake. The output depends on stamps only, never on
+//! when the polls fall. The simulator holds its next step while the recorder is
+//! more than its window behind, so no subscriber queue overflows and nothing is
+//! lost. Real time:
 //! every message is written as soon as it is drained, logged at the monotonic now,
 //! and the file is flushed every `flush_interval_ms` even when the stack is quiet.
 //!
@@ -56,8 +61,8 @@ struct Port<T: Recordable + Debug> {
     is_clock: bool,
 }
 
-/// How a port hears of new messages: woken by each (real time, and the clock in
-/// lockstep), or not at all (drained at each committed tick in lockstep).
+/// How a port hears of new messages: woken by each (real time), or not at all
+/// (lockstep: drained at each poll).
 enum Input<T: Recordable + Debug> {
     Woken(Box<Subscription<T>>),
     Polled(PolledSubscription<T>),
@@ -164,7 +169,7 @@ fn open<T: Recordable + Debug>(
     params: &RecorderParams,
 ) -> Result<Box<dyn AnyPort>, RuntimeError> {
     let is_clock = topic.as_str() == names::CLOCK.name().as_str();
-    let input = if is_clock || rt.mode() != Mode::Lockstep {
+    let input = if rt.mode() != Mode::Lockstep {
         Input::Woken(Box::new(
             rt.subscribe_buffered(topic, params.subscriber_buffer)?,
         ))
@@ -266,48 +271,55 @@ pub fn run(
     for port in &woken {
         spec = port.add_input(spec);
     }
-    if !lockstep {
-        spec = spec.interval(Duration::from_millis(params.flush_interval_ms));
-    }
+    spec = spec.interval(Duration::from_millis(if lockstep {
+        params.lockstep_poll_interval_ms
+    } else {
+        params.flush_interval_ms
+    }));
     let looped = rt.run_loop(spec, |wake| {
-        match wake {
+        let written = match wake {
+            Wake::Interval if lockstep => {
+                // The clock first: every message of the ticks drained now was
+                // published before them, so it is on its queue when those are
+                // drained next. A tick that arrives after this line waits for
+                // the next poll: committing it now could leave its own
+                // messages behind, and the file would depend on scheduling.
+                for port in ports.iter().filter(|p| p.is_clock()) {
+                    port.drain(&mut sequencer)?;
+                }
+                if !sequencer.ready() {
+                    return Ok(Flow::Continue);
+                }
+                for port in ports.iter().filter(|p| !p.is_clock()) {
+                    port.drain(&mut sequencer)?;
+                }
+                sequencer.commit_ready(&mut staged, &mut rec)?
+            }
             Wake::Input(i) => {
                 if let Some(port) = woken.get(i) {
                     port.drain(&mut sequencer)?;
                 }
-                let written = if lockstep {
-                    if !sequencer.ready() {
-                        return Ok(Flow::Continue);
-                    }
-                    // Everything that has arrived takes part in this tick, except
-                    // new ticks: a tick drained here could be committed before
-                    // its own messages are off their queues, which would make
-                    // the file depend on scheduling. They wait for their wake.
-                    for port in ports.iter().filter(|p| !p.is_clock()) {
-                        port.drain(&mut sequencer)?;
-                    }
-                    sequencer.commit_ready(&mut staged, &mut rec)?
-                } else {
-                    sequencer.write_now(&mut staged, &mut rec, rt.now_ns())?
-                };
-                if let Some(tick) = written {
-                    rt.clock().observe(tick.header.stamp_ns);
-                    publish_progress(&mut progress, &tick)?;
-                    if lockstep {
-                        writeback.start_if_due(tick.header.stamp_ns);
-                    }
-                }
+                sequencer.write_now(&mut staged, &mut rec, rt.now_ns())?
             }
             Wake::Interval => {
                 rec.flush_if_due(rt.now_ns())?;
                 writeback.start_if_due(rt.now_ns());
+                None
             }
-            Wake::DeadlineMissed(_) => {}
+            Wake::DeadlineMissed(_) => None,
+        };
+        if let Some(tick) = written {
+            rt.clock().observe(tick.header.stamp_ns);
+            publish_progress(&mut progress, &tick)?;
+            if lockstep {
+                writeback.start_if_due(tick.header.stamp_ns);
+            }
         }
         Ok::<_, RecorderError>(Flow::Continue)
     });
 
     // The last action, whatever ended the loop.
+    writeback.stop();
     let finished = finish(
         rt,
         &ports,
@@ -336,13 +348,16 @@ pub fn run(
     Ok(exit)
 }
 
-/// Starts the kernel's writeback of what has been written so far, about once a
-/// second of stack time, without waiting for it: the data reaches the disk as
-/// the run goes (a power cut loses little more than a crash), and the final
-/// sync has little left to do (a 160 s scenario writes ~170 MB; syncing that in
-/// one go at the end took 0.2 s here).
+/// Syncs what has been written so far to the disk about once a second of
+/// stack time, on a thread of its own so the recorder's loop never waits for
+/// the disk: a power cut loses little more than a crash (DESIGN §8: the last
+/// second), and the final sync has a second's worth left to do. Starting the
+/// kernel's writeback (`sync_file_range`) was not enough: on a virtual disk
+/// the final `fsync` still flushed the whole run (0.17 s for 170 MB here).
 struct Writeback {
-    file: Option<File>,
+    /// Wakes the syncer; `None` once it has failed (the final sync remains).
+    request: Option<std::sync::mpsc::SyncSender<()>>,
+    syncer: Option<std::thread::JoinHandle<()>>,
     next_ns: u64,
 }
 
@@ -350,9 +365,44 @@ impl Writeback {
     const INTERVAL_NS: u64 = 1_000_000_000;
 
     fn open(path: &std::path::Path) -> Self {
-        Writeback {
-            file: File::open(path).ok(),
-            next_ns: 0,
+        let file = match std::fs::OpenOptions::new().write(true).open(path) {
+            Ok(file) => file,
+            Err(e) => {
+                tracing::warn!("{}: no periodic sync ({e})", path.display());
+                return Writeback {
+                    request: None,
+                    syncer: None,
+                    next_ns: u64::MAX,
+                };
+            }
+        };
+        // One request waiting at most: a sync that is due while one runs
+        // merges with the next.
+        let (request, requests) = std::sync::mpsc::sync_channel::<()>(1);
+        let syncer = std::thread::Builder::new()
+            .name("recorder-sync".to_owned())
+            .spawn(move || {
+                while requests.recv().is_ok() {
+                    if let Err(e) = file.sync_data() {
+                        tracing::warn!("periodic sync failed ({e}); the file is synced at the end");
+                        return;
+                    }
+                }
+            });
+        match syncer {
+            Ok(handle) => Writeback {
+                request: Some(request),
+                syncer: Some(handle),
+                next_ns: 0,
+            },
+            Err(e) => {
+                tracing::warn!("no periodic sync (thread: {e})");
+                Writeback {
+                    request: None,
+                    syncer: None,
+                    next_ns: u64::MAX,
+                }
+            }
         }
     }
 
@@ -361,18 +411,25 @@ impl Writeback {
             return;
         }
         self.next_ns = now_ns.saturating_add(Self::INTERVAL_NS);
-        if let Some(file) = &self.file {
-            use std::os::fd::AsRawFd;
-            // SAFETY: sync_file_range on an open descriptor of ours; offset 0 and
-            // length 0 mean the whole file; SYNC_FILE_RANGE_WRITE only starts I/O.
-            let rc = unsafe {
-                libc::sync_file_range(file.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE)
-            };
-            if rc != 0 {
-                tracing::debug!("sync_file_range: {}", std::io::Error::last_os_error());
-                self.file = None;
-            }
+        if let Some(request) = &self.request
+            && let Err(std::sync::mpsc::TrySendError::Disconnected(())) = request.try_send(())
+        {
+            self.request = None;
         }
+    }
+
+    /// Stops the syncer once its last sync is done.
+    fn stop(&mut self) {
+        self.request = None;
+        if let Some(syncer) = self.syncer.take() {
+            let _ = syncer.join();
+        }
+    }
+}
+
+impl Drop for Writeback {
+    fn drop(&mut self) {
+        self.stop();
     }
 }
 

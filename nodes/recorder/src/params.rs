@@ -41,6 +41,10 @@ pub struct RecorderParams {
     /// The laser-scan views (Foxglove's LaserScan, JSON) at most this often, ms of
     /// stack time (0: every scan). The raw channel keeps every scan.
     pub scan_view_interval_ms: u64,
+    /// Lockstep: how often the recorder looks for new ticks, ms of wall time
+    /// (nothing wakes it; see `node`). Well inside the time the simulator
+    /// takes for `recorder_window_steps` steps, or the simulator waits for it.
+    pub lockstep_poll_interval_ms: u64,
     /// Lockstep: tick k is written (and `recorder/progress` says k) once tick
     /// k + this has arrived; 2 covers every stage on a command path (see
     /// `sequencer`). The simulator's window must be larger than this.
@@ -48,7 +52,8 @@ pub struct RecorderParams {
     /// Queue of each subscriber (at most the topics' `max_buffer`, 64).
     pub subscriber_buffer: usize,
     /// Messages per topic the recorder holds before its queue grows (lockstep:
-    /// at least the simulator's window + `commit_lag_ticks` + 1 ticks' worth).
+    /// it grows once, with a warning, if the recorder falls further behind; a
+    /// small ring keeps the copies in cache: 16 was faster than 40 here).
     pub staging_capacity: usize,
     /// Run at `SCHED_IDLE` (CPU time that nothing else wants, first), so that
     /// recording takes as little as it can from the control path; in lockstep
@@ -66,6 +71,7 @@ impl Default for RecorderParams {
             flush_interval_ms: 1000,
             leader_track_view_interval_ms: 500,
             scan_view_interval_ms: 100,
+            lockstep_poll_interval_ms: 5,
             commit_lag_ticks: 2,
             subscriber_buffer: 64,
             staging_capacity: 16,
@@ -118,6 +124,12 @@ impl RecorderParams {
             self.scan_view_interval_ms,
             0,
             60_000,
+        )?;
+        check(
+            "lockstep_poll_interval_ms",
+            self.lockstep_poll_interval_ms,
+            1,
+            1_000,
         )?;
         check("commit_lag_ticks", self.commit_lag_ticks as u64, 1, 32)?;
         check("subscriber_buffer", self.subscriber_buffer as u64, 1, 64)?;

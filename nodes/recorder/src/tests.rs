@@ -1189,3 +1189,45 @@ fn params_defaults_validate_and_unknown_keys_are_refused() {
     };
     assert_eq!(bad.validate(), Err(ParamsError::EmptyPath));
 }
+
+#[test]
+fn millimetre_formatter_prints_the_numbers_the_shortest_form_of_the_rounded_range_reads() {
+    let show = |values: &[f32]| -> String {
+        let mut out = Vec::new();
+        values
+            .serialize(&mut serde_json::Serializer::with_formatter(
+                &mut out,
+                views::MillimetreFormatter,
+            ))
+            .unwrap();
+        String::from_utf8(out).unwrap()
+    };
+    assert_eq!(
+        show(&[
+            0.0,
+            1.0,
+            1.234,
+            0.05,
+            12.5,
+            29.999,
+            0.0004,
+            0.0006,
+            -1.5,
+            f32::NAN
+        ]),
+        "[0,1,1.234,0.05,12.5,29.999,0,0.001,-1.5,null]"
+    );
+    // Every range a UTM-30LX can report, and the roundings between millimetres:
+    // the printed number is the one the shortest form of the rounded f32 gives.
+    for mm in 0..60_000u32 {
+        for offset in [0.0f32, 0.00049, -0.00049] {
+            let range = mm as f32 / 1000.0 + offset;
+            let printed: f64 = show(&[range]).trim_matches(['[', ']']).parse().unwrap();
+            let shortest: f64 = serde_json::to_string(&views::round_to_mm(range))
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert_eq!(printed, shortest, "{range}");
+        }
+    }
+}

@@ -153,6 +153,73 @@ impl<W: Write + Seek> JsonOut<'_, W> {
     fn json<S: Serialize>(&mut self, value: &S) -> Result<(), RecordError> {
         self.out.json(self.channel, &self.meta, value)
     }
+
+    /// [`Self::json`] with every `f32` of `value` printed at the millimetre
+    /// ([`MillimetreFormatter`]).
+    fn json_millimetres<S: Serialize>(&mut self, value: &S) -> Result<(), RecordError> {
+        self.out
+            .json_formatted(self.channel, &self.meta, value, MillimetreFormatter)
+    }
+}
+
+/// JSON whose `f32`s are printed rounded to the millimetre, as fixed-point
+/// decimals straight from the integer number of millimetres (`1.234`, `0.05`,
+/// `2`): for the scan views, whose only `f32`s are ranges and 0/1 intensities.
+/// The same numbers as the shortest round-trip form of the rounded value, at a
+/// fraction of its cost (formatting the scan views' floats was about a sixth of
+/// the recorder's CPU time). Everything else is `CompactFormatter`'s.
+pub(crate) struct MillimetreFormatter;
+
+impl serde_json::ser::Formatter for MillimetreFormatter {
+    fn write_f32<W: ?Sized + std::io::Write>(
+        &mut self,
+        w: &mut W,
+        value: f32,
+    ) -> std::io::Result<()> {
+        // serde_json writes `null` for a non-finite float before it gets here.
+        let mm = (f64::from(value) * 1000.0).round();
+        if mm.abs() >= 1e15 {
+            return serde_json::ser::CompactFormatter.write_f32(w, value);
+        }
+        write_millimetres(w, mm as i64)
+    }
+}
+
+/// `mm` millimetres as metres: `-`, the integer part, and the non-zero
+/// part of the three decimals.
+fn write_millimetres<W: ?Sized + std::io::Write>(w: &mut W, mm: i64) -> std::io::Result<()> {
+    let mut buf = [0u8; 24];
+    let mut at = buf.len();
+    let magnitude = mm.unsigned_abs();
+    let mut fraction = magnitude % 1000;
+    if fraction != 0 {
+        let mut places = 3;
+        while fraction.is_multiple_of(10) {
+            fraction /= 10;
+            places -= 1;
+        }
+        for _ in 0..places {
+            at -= 1;
+            buf[at] = b'0' + (fraction % 10) as u8;
+            fraction /= 10;
+        }
+        at -= 1;
+        buf[at] = b'.';
+    }
+    let mut whole = magnitude / 1000;
+    loop {
+        at -= 1;
+        buf[at] = b'0' + (whole % 10) as u8;
+        whole /= 10;
+        if whole == 0 {
+            break;
+        }
+    }
+    if mm < 0 {
+        at -= 1;
+        buf[at] = b'-';
+    }
+    w.write_all(&buf[at..])
 }
 
 // ---------------------------------------------------------------------------------------
@@ -387,20 +454,20 @@ impl Recordable for LaserScan {
                     pose: Pose::IDENTITY,
                     start_angle: self.angle_min_rad,
                     end_angle: self.angle_rad(n.saturating_sub(1)),
-                    ranges: SeqOf(move || (0..n).map(|i| self.range_m(i).map_or(0.0, round_to_mm))),
+                    ranges: SeqOf(move || (0..n).map(|i| self.range_m(i).unwrap_or(0.0))),
                     intensities: SeqOf(move || {
                         (0..n).map(|i| if self.is_valid(i) { 1.0f32 } else { 0.0 })
                     }),
                 }
             };
-            w.json(&value)
+            w.json_millimetres(&value)
         })
     }
 }
 
-/// A range rounded to the millimetre, as the shortest decimal that reads back
-/// as that f32 (`1.234`, not `1.2339999675750732`): a third of the JSON.
-fn round_to_mm(range_m: f32) -> f32 {
+/// A range rounded to the millimetre, the number a scan view carries for it.
+#[cfg(test)]
+pub(crate) fn round_to_mm(range_m: f32) -> f32 {
     (range_m * 1000.0).round() / 1000.0
 }
 
