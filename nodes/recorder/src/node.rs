@@ -369,11 +369,7 @@ impl Writeback {
             Ok(file) => file,
             Err(e) => {
                 tracing::warn!("{}: no periodic sync ({e})", path.display());
-                return Writeback {
-                    request: None,
-                    syncer: None,
-                    next_ns: u64::MAX,
-                };
+                return Writeback::disabled();
             }
         };
         // One request waiting at most: a sync that is due while one runs
@@ -397,12 +393,17 @@ impl Writeback {
             },
             Err(e) => {
                 tracing::warn!("no periodic sync (thread: {e})");
-                Writeback {
-                    request: None,
-                    syncer: None,
-                    next_ns: u64::MAX,
-                }
+                Writeback::disabled()
             }
+        }
+    }
+
+    /// No periodic sync (the final sync still happens).
+    fn disabled() -> Self {
+        Writeback {
+            request: None,
+            syncer: None,
+            next_ns: u64::MAX,
         }
     }
 

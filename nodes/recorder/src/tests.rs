@@ -1223,11 +1223,17 @@ fn millimetre_formatter_prints_the_numbers_the_shortest_form_of_the_rounded_rang
         for offset in [0.0f32, 0.00049, -0.00049] {
             let range = mm as f32 / 1000.0 + offset;
             let printed: f64 = show(&[range]).trim_matches(['[', ']']).parse().unwrap();
-            let shortest: f64 = serde_json::to_string(&views::round_to_mm(range))
+            let shortest: f64 = serde_json::to_string(&round_to_mm(range))
                 .unwrap()
                 .parse()
                 .unwrap();
             assert_eq!(printed, shortest, "{range}");
         }
     }
+}
+
+/// A range rounded to the millimetre in f32, as the scan views printed it
+/// before `MillimetreFormatter`.
+fn round_to_mm(range_m: f32) -> f32 {
+    (range_m * 1000.0).round() / 1000.0
 }

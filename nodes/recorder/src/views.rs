@@ -465,12 +465,6 @@ impl Recordable for LaserScan {
     }
 }
 
-/// A range rounded to the millimetre, the number a scan view carries for it.
-#[cfg(test)]
-pub(crate) fn round_to_mm(range_m: f32) -> f32 {
-    (range_m * 1000.0).round() / 1000.0
-}
-
 #[derive(Serialize)]
 struct DetectionView {
     stamp_ns: u64,
