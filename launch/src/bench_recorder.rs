@@ -179,6 +179,16 @@ fn one_run(file: &Path, recording: Option<&Path>) -> Result<(RunTimes, Option<f6
         bail!("{}: nothing records this stack", file.display());
     }
     let stack_seconds = manifest.duration.map(|d| d.as_secs_f64());
+    // Each recorded run writes a new file, as a launch does (runs/<name>-<time>):
+    // overwriting the last run's would time the kernel dropping its 170 MB of
+    // page cache (about 80 ms here, inside the recorder's start-up).
+    if let Some(path) = recording {
+        match std::fs::remove_file(path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e).with_context(|| format!("remove {}", path.display())),
+        }
+    }
     let domain = Domain::generate(&manifest.name);
     let cpu_before = children_cpu_s();
     let start = Instant::now();
