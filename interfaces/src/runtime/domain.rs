@@ -22,6 +22,15 @@ pub const DOMAIN_ENV: &str = "ECHELON_DOMAIN";
 /// The domain used when nothing else is given (a process started by hand).
 pub const DEFAULT_DOMAIN: &str = "echelon";
 
+/// Where iceoryx2 keeps its node and service files (its `global.root-path`):
+/// on the tmpfs that holds the shared memory itself, not iceoryx2's default
+/// `/tmp/iceoryx2/`. The files describe live processes and mean nothing after
+/// a reboot, and iceoryx2 `fsync`s each one it creates: on a disk that is one
+/// cache flush per service and port (some 150 for the recorder, 40 ms of its
+/// start-up on this VM's disk); on tmpfs none. Every process of a stack takes
+/// its configuration from [`Domain::iceoryx_config`], so all of them agree.
+pub const ICEORYX_ROOT: &str = "/dev/shm/iceoryx2/";
+
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Domain {
     name: String,
@@ -85,11 +94,15 @@ impl Domain {
     }
 
     /// The iceoryx2 configuration of this domain: library defaults (no config
-    /// file is read, so every process of a stack agrees) with our prefix.
+    /// file is read, so every process of a stack agrees) with our prefix, and
+    /// iceoryx2's files under [`ICEORYX_ROOT`].
     pub fn iceoryx_config(&self) -> Result<Config, RuntimeError> {
         let mut config = Config::default();
         config.global.prefix = FileName::new(self.prefix().as_bytes())
             .map_err(|_| RuntimeError::InvalidDomain(self.name.clone()))?;
+        let root = Path::new(ICEORYX_ROOT.as_bytes())
+            .map_err(|_| RuntimeError::InvalidDomain(self.name.clone()))?;
+        config.global.set_root_path(&root);
         Ok(config)
     }
 
