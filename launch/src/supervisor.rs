@@ -428,18 +428,9 @@ fn stop_child(name: &str, child: &mut Child, grace: Duration) {
     let pid = child.id() as libc::pid_t;
     // SAFETY: plain kill(2) on our own, not yet reaped, child.
     unsafe { libc::kill(pid, libc::SIGINT) };
-    let deadline = Instant::now() + grace;
-    loop {
-        match child.try_wait() {
-            Ok(Some(status)) => {
-                tracing::debug!("{name} stopped: {}", describe(status));
-                return;
-            }
-            Ok(None) if Instant::now() < deadline => {
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            _ => break,
-        }
+    if let Some(status) = wait_exit(child, Instant::now() + grace) {
+        tracing::debug!("{name} stopped: {}", describe(status));
+        return;
     }
     tracing::warn!(
         "{name} ignored SIGINT for {} ms: killing it",
@@ -447,6 +438,43 @@ fn stop_child(name: &str, child: &mut Child, grace: Duration) {
     );
     let _ = child.kill();
     let _ = child.wait();
+}
+
+/// Reaps `child` once it exits, or gives up at `deadline`. Waits on a pidfd,
+/// which becomes readable when the child exits, so a child that exits at once
+/// is reaped at once (the stack stops one process after another: a fixed poll
+/// period would cost each of them that period). Without pidfds (Linux < 5.3),
+/// polls every millisecond.
+fn wait_exit(child: &mut Child, deadline: Instant) -> Option<ExitStatus> {
+    // SAFETY: pidfd_open(2) on our own child, which is not reaped before the
+    // descriptor is closed (only this function reaps it); no pointers.
+    let raw = unsafe { libc::syscall(libc::SYS_pidfd_open, child.id() as libc::pid_t, 0) };
+    // SAFETY: a non-negative result is a new descriptor that we own.
+    let pidfd = (raw >= 0).then(|| unsafe { OwnedFd::from_raw_fd(raw as i32) });
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return Some(status),
+            Ok(None) => {}
+            Err(_) => return None,
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return None;
+        }
+        match &pidfd {
+            Some(fd) => {
+                let mut pollfd = libc::pollfd {
+                    fd: fd.as_raw_fd(),
+                    events: libc::POLLIN,
+                    revents: 0,
+                };
+                let timeout_ms = i32::try_from(left.as_millis().max(1)).unwrap_or(i32::MAX);
+                // SAFETY: one valid pollfd; an EINTR only loops again.
+                unsafe { libc::poll(&mut pollfd, 1, timeout_ms) };
+            }
+            None => std::thread::sleep(left.min(Duration::from_millis(1))),
+        }
+    }
 }
 
 /// Waits for the child's "ready" line, its exit, or the timeout.
