@@ -67,12 +67,13 @@ pub mod node;
 pub mod params;
 mod schema;
 mod sequencer;
+mod sink;
 mod topics;
 mod views;
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{Seek, Write};
 use std::path::Path;
 
 use interfaces::geometry::Pose2;
@@ -82,6 +83,7 @@ use serde::Serialize;
 pub use params::{CompressionKind, ParamsError, RecorderParams};
 pub use schema::SchemaKind;
 pub use sequencer::{Sequencer, Staging, TopicQueue};
+pub use sink::FileSink;
 pub use topics::{RecordedTopic, TopicList};
 #[doc(hidden)]
 pub use views::ViewCx;
@@ -310,7 +312,7 @@ pub struct RecordingStats {
 // ---------------------------------------------------------------------------------------
 
 /// One MCAP file being written.
-pub struct Recording<W: Write + Seek = BufWriter<File>> {
+pub struct Recording<W: Write + Seek = FileSink> {
     out: Output<W>,
     reg: Registry,
 }
@@ -395,7 +397,7 @@ pub(crate) struct Registry {
     software_version: String,
 }
 
-impl Recording<BufWriter<File>> {
+impl Recording<FileSink> {
     /// Creates (or truncates) the file at `path`, with default options.
     pub fn create(path: impl AsRef<Path>, setup: &RecordingSetup) -> Result<Self, RecordError> {
         Self::create_with(path, setup, &RecordingOptions::default())
@@ -416,13 +418,14 @@ impl Recording<BufWriter<File>> {
             std::fs::create_dir_all(dir).map_err(fail)?;
         }
         let file = File::create(path).map_err(fail)?;
-        Recording::new(BufWriter::with_capacity(256 * 1024, file), setup, options)
+        let sink = FileSink::new(256 * 1024, file).map_err(fail)?;
+        Recording::new(sink, setup, options)
     }
 
     /// [`Recording::finish`], then the file's buffers are flushed and synced to disk.
     pub fn finish_file(self) -> Result<RecordingStats, RecordError> {
         let (out, stats) = self.finish()?;
-        let file = out.into_inner().map_err(|e| e.into_error())?;
+        let file = out.into_file()?;
         file.sync_all()?;
         Ok(stats)
     }

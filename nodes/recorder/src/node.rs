@@ -20,8 +20,6 @@
 
 use std::cell::RefCell;
 use std::fmt::Debug;
-use std::fs::File;
-use std::io::BufWriter;
 use std::time::Duration;
 
 use interfaces::msg::Tick;
@@ -32,11 +30,11 @@ use interfaces::runtime::{
 use interfaces::topic::{TopicName, names};
 
 use crate::{
-    ParamsError, RecordError, Recordable, RecordedTopic, RecorderParams, Recording, RecordingSetup,
-    Sequencer, Staging, TfSource, TopicList, TopicQueue,
+    FileSink, ParamsError, RecordError, Recordable, RecordedTopic, RecorderParams, Recording,
+    RecordingSetup, Sequencer, Staging, TfSource, TopicList, TopicQueue,
 };
 
-type Sink = BufWriter<File>;
+type Sink = FileSink;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
