@@ -98,7 +98,10 @@ mod tests {
             sink.write_all(b"abc").unwrap();
         }
         assert_eq!(sink.stream_position().unwrap(), 138);
-        assert_eq!(sink.seek(SeekFrom::Current(0)).unwrap(), 138);
+        // The generic spelling of the same question, which `Seek` users write too.
+        #[allow(clippy::seek_from_current)]
+        let current = sink.seek(SeekFrom::Current(0)).unwrap();
+        assert_eq!(current, 138);
         // Patch the header, as the mcap writer does at the end of a chunk.
         assert_eq!(sink.seek(SeekFrom::Start(0)).unwrap(), 0);
         sink.write_all(b"HEADER").unwrap();
