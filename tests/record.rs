@@ -783,6 +783,54 @@ fn a_recorder_killed_mid_run_leaves_a_file_readable_to_its_last_flush() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A finished recording with a damaged chunk (one flipped byte, as a bad disk
+/// or a copy gone wrong leaves it): the report says where it stopped and why,
+/// reports the part before the damage, and exits 0. The mcap crate's own
+/// reader aborted the process on this (a garbage length inside the chunk).
+#[test]
+fn report_on_a_damaged_recording_says_so_and_reports_the_part_before_it() {
+    let dir = scratch("damaged");
+    let path = dir.join("run.mcap");
+    record_run(
+        &lockstep_manifest("record-damaged", 5.0, 4),
+        &path,
+        "recdmg",
+    );
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(
+        summary.chunk_indexes.len() >= 4,
+        "{}",
+        summary.chunk_indexes.len()
+    );
+    let chunk = &summary.chunk_indexes[2];
+    // Opcode, length, two times, uncompressed size, CRC, "lz4", records' length.
+    let records_at = chunk.chunk_start_offset as usize + 1 + 8 * 4 + 4 + 4 + 3 + 8;
+    bytes[records_at + chunk.compressed_size as usize / 2] ^= 0x10;
+    let damaged = dir.join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+
+    let whole = report_json(&path);
+    assert_eq!(whole["truncated"], false, "{whole}");
+    assert!(whole["damage"].is_null(), "{whole}");
+    let json = report_json(&damaged);
+    assert_eq!(json["truncated"], true, "{json}");
+    let damage = json["damage"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no damage: {json}"));
+    assert!(damage.contains("bytes of the file"), "{damage}");
+    let (duration, full) = (
+        json["duration_s"].as_f64().unwrap(),
+        whole["duration_s"].as_f64().unwrap(),
+    );
+    // Chunks are cut every second of stack time: the damage is in the third.
+    assert!(duration > 1.0 && duration < 3.1, "{duration} s of {full} s");
+    let (code, table, stderr) = report(&[damaged.as_os_str()]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(table.contains("recording damaged"), "{table}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn report_refuses_what_is_not_a_recording_and_lists_what_a_recording_lacks() {
     let dir = scratch("badfiles");

@@ -53,24 +53,53 @@ struct Recorded {
 
 fn read_raw(path: &Path) -> Result<Vec<Recorded>> {
     let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        bail!(
+            "{} is not an MCAP file (no MCAP magic at the start)",
+            path.display()
+        );
+    }
     let mut out = Vec::new();
-    let options = mcap::read::Options::IgnoreEndMagic.into();
-    for message in mcap::MessageStream::new_with_options(&bytes, options)
-        .with_context(|| format!("{} is not an MCAP file", path.display()))?
-    {
-        let Ok(message) = message else { break };
-        if message.channel.message_encoding != "echelon-raw" {
-            continue;
+    // Raw channels by id: topic and type name.
+    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let stopped = recorder::for_each_record(&bytes, |record| {
+        match record {
+            mcap::records::Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name);
+            }
+            mcap::records::Record::Channel(channel) => {
+                if channel.message_encoding == recorder::RAW_ENCODING
+                    && let Some(schema) = schemas.get(&channel.schema_id)
+                {
+                    channels.insert(channel.id, (channel.topic, schema.clone()));
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                if let Some((topic, type_name)) = channels.get(&header.channel_id) {
+                    out.push(Recorded {
+                        topic: topic.clone(),
+                        type_name: type_name.clone(),
+                        stamp_ns: header.publish_time,
+                        data: data.into_owned(),
+                    });
+                }
+            }
+            _ => {}
         }
-        let Some(schema) = &message.channel.schema else {
-            continue;
+        Ok::<_, std::convert::Infallible>(())
+    });
+    if let Ok(Some(e)) = stopped {
+        let what = if bytes.ends_with(mcap::MAGIC) {
+            "is damaged"
+        } else {
+            "was cut short"
         };
-        out.push(Recorded {
-            topic: message.channel.topic.clone(),
-            type_name: schema.name.clone(),
-            stamp_ns: message.publish_time,
-            data: message.data.into_owned(),
-        });
+        tracing::warn!(
+            "{} {what} ({e}): replaying the {} messages before that",
+            path.display(),
+            out.len()
+        );
     }
     Ok(out)
 }

@@ -30,6 +30,9 @@ pub struct Recording {
     pub manifest: Option<Manifest>,
     pub manifest_problem: Option<String>,
     pub truncated: bool,
+    /// Why a finished file could not be read to its end (a damaged chunk);
+    /// everything before the damage is reported.
+    pub damage: Option<String>,
     pub truths: Vec<GroundTruth>,
     pub commands: BTreeMap<String, Vec<BaseCommand>>,
     pub detections: BTreeMap<String, Vec<LeaderDetection>>,
@@ -63,6 +66,7 @@ impl Recording {
             manifest: self.manifest.clone(),
             manifest_problem: self.manifest_problem.clone(),
             truncated: self.truncated,
+            damage: self.damage.clone(),
             truths: self
                 .truths
                 .iter()
@@ -99,19 +103,9 @@ pub fn read(path: &Path) -> Result<Recording> {
         truncated: !bytes.ends_with(mcap::MAGIC),
         ..Recording::default()
     };
-    let options = mcap::read::Options::IgnoreEndMagic.into();
-    let records = mcap::read::ChunkFlattener::new_with_options(&bytes, options)
-        .with_context(|| format!("{} is not a readable MCAP file", path.display()))?;
     let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
     let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
-    for record in records {
-        let record = match record {
-            Ok(r) => r,
-            Err(_) => {
-                rec.truncated = true;
-                break;
-            }
-        };
+    let stopped = recorder::for_each_record(&bytes, |record| {
         match record {
             mcap::records::Record::Schema { header, .. } => {
                 schemas.insert(header.id, header.name.clone());
@@ -135,7 +129,7 @@ pub fn read(path: &Path) -> Result<Recording> {
             }
             mcap::records::Record::Message { header, data } => {
                 let Some((topic, schema)) = channels.get(&header.channel_id) else {
-                    continue;
+                    return Ok(());
                 };
                 rec.messages += 1;
                 let robot = topic
@@ -168,6 +162,14 @@ pub fn read(path: &Path) -> Result<Recording> {
                 }
             }
             _ => {}
+        }
+        Ok::<_, std::convert::Infallible>(())
+    });
+    if let Ok(Some(e)) = stopped {
+        rec.truncated = true;
+        // A finished file that stops early is damaged, not cut short.
+        if bytes.ends_with(mcap::MAGIC) {
+            rec.damage = Some(e.to_string());
         }
     }
     if rec.messages == 0 {
@@ -235,6 +237,9 @@ pub struct Report {
     pub scenario: String,
     pub duration_s: f64,
     pub truncated: bool,
+    /// Why a finished recording could not be read to its end (`truncated` is
+    /// then true too): the metrics cover the part before the damage.
+    pub damage: Option<String>,
     /// The smallest λ₂ of the communication graph {(i, j): d_ij ≤ R} over the run
     /// (chapter 3, with R of its virtual-structure controllers).
     pub lambda2_min: Option<f64>,
@@ -435,6 +440,7 @@ pub fn analyse(rec: &Recording) -> Report {
         scenario,
         duration_s: time(t1),
         truncated: rec.truncated,
+        damage: rec.damage.clone(),
         lambda2_min,
         robots,
         missing,
@@ -739,10 +745,10 @@ pub fn table(report: &Report) -> String {
         "scenario {}: {:.1} s{}\n",
         report.scenario,
         report.duration_s,
-        if report.truncated {
-            " (recording cut short)"
-        } else {
-            ""
+        match (&report.damage, report.truncated) {
+            (Some(why), _) => format!(" (recording damaged, reported up to the damage: {why})"),
+            (None, true) => " (recording cut short)".to_owned(),
+            (None, false) => String::new(),
         }
     );
     out.push_str(&format!(

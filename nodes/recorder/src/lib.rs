@@ -65,6 +65,7 @@
 
 pub mod node;
 pub mod params;
+mod readback;
 mod schema;
 mod sequencer;
 mod sink;
@@ -81,6 +82,7 @@ use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
 pub use params::{CompressionKind, ParamsError, RecorderParams};
+pub use readback::{MAX_RECORD_BYTES, ReadStop, for_each_record};
 pub use schema::SchemaKind;
 pub use sequencer::{Sequencer, Staging, TopicQueue};
 pub use sink::FileSink;

@@ -887,6 +887,48 @@ fn chunks_are_cut_at_every_second_of_stack_time() {
     }
 }
 
+/// Messages read back through [`for_each_record`], and the error that stopped it.
+fn read_back(bytes: &[u8]) -> (usize, Option<String>) {
+    let mut messages = 0;
+    let end = for_each_record(bytes, |record| {
+        if matches!(record, mcap::records::Record::Message { .. }) {
+            messages += 1;
+        }
+        Ok::<_, ()>(())
+    })
+    .unwrap();
+    (messages, end.map(|e| e.to_string()))
+}
+
+/// A damaged chunk stops the reading with a reason, wherever the damage is.
+/// The mcap crate's own readers either abort the process on it (a garbage
+/// length inside the chunk asked for 2.5 EB) or read on without a word.
+#[test]
+fn a_damaged_chunk_stops_the_reading_with_a_reason_and_never_aborts() {
+    let (bytes, _) = record_stack(30, 0, false, &RecordingOptions::default());
+    let (all, end) = read_back(&bytes);
+    assert_eq!(end, None, "an undamaged file reads to its end");
+    assert_eq!(all, all_messages(&bytes).len());
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let chunk = &summary.chunk_indexes[0];
+    assert_eq!(chunk.compression, "lz4");
+    // The chunk record: opcode, length, start and end time, uncompressed size,
+    // CRC, compression (u32 length + "lz4"), then the records' u64 length.
+    let records_at = chunk.chunk_start_offset as usize + 1 + 8 * 4 + 4 + 4 + 3 + 8;
+    let size = chunk.compressed_size as usize;
+    // Last, a byte of the frame's last block (its final 8 bytes are the end
+    // mark and a checksum that the reader, having every byte the chunk's CRC
+    // vouches for, never needs).
+    for at in [3, 9, 100, 1000, size / 2, size - 9] {
+        let mut damaged = bytes.clone();
+        damaged[records_at + at] ^= 0x10;
+        let (messages, end) = read_back(&damaged);
+        let reason =
+            end.unwrap_or_else(|| panic!("damage at byte {at} of the chunk went unnoticed"));
+        assert!(messages < all, "{reason}");
+    }
+}
+
 #[test]
 fn a_killed_recorder_leaves_a_file_readable_up_to_its_last_flush() {
     let dir = std::env::temp_dir().join(format!("echelon-recorder-test-{}", std::process::id()));
