@@ -235,10 +235,14 @@ pub(super) fn run<E>(
         })
         .collect();
     let inputs = spec.inputs.len();
+    // Whether the signal pipe may hold bytes: at first, and whenever `ppoll`
+    // said it was readable (or was interrupted). Otherwise the loop checks the
+    // handler's flag only, and saves a `read` that would fail on every cycle.
+    let mut signal_pipe_readable = true;
 
     loop {
         counter.cycle();
-        if signals.take() {
+        if signals.take(signal_pipe_readable) {
             return Ok((LoopExit::Signal, None));
         }
         if shutdown.load(Ordering::Relaxed) {
@@ -272,10 +276,12 @@ pub(super) fn run<E>(
         if rc < 0 {
             let e = std::io::Error::last_os_error();
             if e.kind() == std::io::ErrorKind::Interrupted {
+                signal_pipe_readable = true;
                 continue; // a signal: checked at the top
             }
             return Err(RuntimeError::Loop(format!("ppoll: {e}")));
         }
+        signal_pipe_readable = fds[inputs].revents != 0;
         let now = monotonic_ns();
         for i in 0..inputs {
             if fds[i].revents & (libc::POLLERR | libc::POLLNVAL) != 0 {
@@ -363,10 +369,15 @@ impl SignalPipe {
         self.read.as_raw_fd()
     }
 
-    /// True (once per signal) if SIGINT or SIGTERM arrived; drains the pipe.
-    fn take(&self) -> bool {
-        let mut buf = [0u8; 64];
-        while matches!((&self.read).read(&mut buf), Ok(n) if n > 0) {}
+    /// True (once per signal) if SIGINT or SIGTERM arrived; drains the pipe
+    /// first if `pipe_readable`. The handler sets the flag before it writes
+    /// the pipe, so a signal is never missed: either the flag is seen here, or
+    /// the byte in the pipe wakes the next `ppoll`, which then says so.
+    fn take(&self, pipe_readable: bool) -> bool {
+        if pipe_readable {
+            let mut buf = [0u8; 64];
+            while matches!((&self.read).read(&mut buf), Ok(n) if n > 0) {}
+        }
         self.received.swap(false, Ordering::SeqCst)
     }
 }
