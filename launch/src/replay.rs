@@ -60,43 +60,31 @@ fn read_raw(path: &Path) -> Result<Vec<Recorded>> {
         );
     }
     let mut out = Vec::new();
-    // Raw channels by id: topic and type name.
-    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
-    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels = recorder::Channels::default();
     let stopped = recorder::for_each_record(&bytes, |record| {
-        match record {
-            mcap::records::Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name);
-            }
-            mcap::records::Record::Channel(channel) => {
-                if channel.message_encoding == recorder::RAW_ENCODING
-                    && let Some(schema) = schemas.get(&channel.schema_id)
-                {
-                    channels.insert(channel.id, (channel.topic, schema.clone()));
-                }
-            }
-            mcap::records::Record::Message { header, data } => {
-                if let Some((topic, type_name)) = channels.get(&header.channel_id) {
-                    out.push(Recorded {
-                        topic: topic.clone(),
-                        type_name: type_name.clone(),
-                        stamp_ns: header.publish_time,
-                        data: data.into_owned(),
-                    });
-                }
-            }
-            _ => {}
+        channels.learn(&record);
+        if let mcap::records::Record::Message { header, data } = record
+            && let Some(channel) = channels
+                .get(header.channel_id)
+                .filter(|c| c.raw && !c.schema.is_empty())
+        {
+            out.push(Recorded {
+                topic: channel.topic.clone(),
+                type_name: channel.schema.clone(),
+                stamp_ns: header.publish_time,
+                data: data.into_owned(),
+            });
         }
         Ok::<_, std::convert::Infallible>(())
     });
-    if let Ok(Some(e)) = stopped {
-        let what = if bytes.ends_with(mcap::MAGIC) {
-            "is damaged"
-        } else {
+    if let Ok(Some(stop)) = stopped {
+        let what = if stop.cut_short {
             "was cut short"
+        } else {
+            "is damaged"
         };
         tracing::warn!(
-            "{} {what} ({e}): replaying the {} messages before that",
+            "{} {what} ({stop}): replaying the {} messages before that",
             path.display(),
             out.len()
         );

@@ -103,17 +103,10 @@ pub fn read(path: &Path) -> Result<Recording> {
         truncated: !bytes.ends_with(mcap::MAGIC),
         ..Recording::default()
     };
-    let mut channels: BTreeMap<u16, (String, String)> = BTreeMap::new();
-    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels = recorder::Channels::default();
     let stopped = recorder::for_each_record(&bytes, |record| {
+        channels.learn(&record);
         match record {
-            mcap::records::Record::Schema { header, .. } => {
-                schemas.insert(header.id, header.name.clone());
-            }
-            mcap::records::Record::Channel(channel) => {
-                let schema = schemas.get(&channel.schema_id).cloned().unwrap_or_default();
-                channels.insert(channel.id, (channel.topic.clone(), schema));
-            }
             mcap::records::Record::Metadata(meta) => {
                 if let Some(text) = meta.metadata.get("manifest") {
                     match crate::manifest::load_str(
@@ -128,7 +121,9 @@ pub fn read(path: &Path) -> Result<Recording> {
                 }
             }
             mcap::records::Record::Message { header, data } => {
-                let Some((topic, schema)) = channels.get(&header.channel_id) else {
+                let Some(recorder::RecordedChannel { topic, schema, .. }) =
+                    channels.get(header.channel_id)
+                else {
                     return Ok(());
                 };
                 rec.messages += 1;
@@ -165,11 +160,10 @@ pub fn read(path: &Path) -> Result<Recording> {
         }
         Ok::<_, std::convert::Infallible>(())
     });
-    if let Ok(Some(e)) = stopped {
+    if let Ok(Some(stop)) = stopped {
         rec.truncated = true;
-        // A finished file that stops early is damaged, not cut short.
-        if bytes.ends_with(mcap::MAGIC) {
-            rec.damage = Some(e.to_string());
+        if !stop.cut_short {
+            rec.damage = Some(stop.to_string());
         }
     }
     if rec.messages == 0 {

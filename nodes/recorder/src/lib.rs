@@ -82,7 +82,7 @@ use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
 pub use params::{CompressionKind, ParamsError, RecorderParams};
-pub use readback::{MAX_RECORD_BYTES, ReadStop, for_each_record};
+pub use readback::{Channels, MAX_RECORD_BYTES, ReadStop, RecordedChannel, for_each_record};
 pub use schema::SchemaKind;
 pub use sequencer::{Sequencer, Staging, TopicQueue};
 pub use sink::FileSink;

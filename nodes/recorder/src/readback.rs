@@ -12,6 +12,8 @@
 //! at the first damaged record and says why. `echelon report` and
 //! `echelon replay` read through it.
 
+use std::collections::BTreeMap;
+
 use mcap::McapError;
 use mcap::records::Record;
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
@@ -28,6 +30,58 @@ pub struct ReadStop {
     pub error: McapError,
     /// How far into the file the reader had got: the damage is before it.
     pub bytes_read: usize,
+    /// The file was never finished (no end magic): it stops at its cut, as
+    /// after a SIGKILL. Otherwise a finished file is damaged.
+    pub cut_short: bool,
+}
+
+/// The channels of a recording by id, as its schema and channel records
+/// declare them: what names each message's topic and type.
+#[derive(Debug, Default)]
+pub struct Channels {
+    schemas: BTreeMap<u16, String>,
+    by_id: BTreeMap<u16, RecordedChannel>,
+}
+
+/// One channel of a recording.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordedChannel {
+    pub topic: String,
+    /// The schema's name: the message type of a raw channel.
+    pub schema: String,
+    /// A raw channel ([`crate::RAW_ENCODING`]): its messages replay.
+    pub raw: bool,
+}
+
+impl Channels {
+    /// Takes note of a schema or channel record; other records are ignored.
+    pub fn learn(&mut self, record: &Record<'_>) {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name.clone());
+            }
+            Record::Channel(channel) => {
+                let schema = self
+                    .schemas
+                    .get(&channel.schema_id)
+                    .cloned()
+                    .unwrap_or_default();
+                self.by_id.insert(
+                    channel.id,
+                    RecordedChannel {
+                        topic: channel.topic.clone(),
+                        schema,
+                        raw: channel.message_encoding == crate::RAW_ENCODING,
+                    },
+                );
+            }
+            _ => {}
+        }
+    }
+
+    pub fn get(&self, id: u16) -> Option<&RecordedChannel> {
+        self.by_id.get(&id)
+    }
 }
 
 /// Calls `each` with every record of `bytes` in file order, chunks opened,
@@ -49,6 +103,7 @@ pub fn for_each_record<E>(
     let stop = |error, rest: &[u8]| ReadStop {
         error,
         bytes_read: bytes.len() - rest.len(),
+        cut_short: !bytes.ends_with(mcap::MAGIC),
     };
     while let Some(event) = reader.next_event() {
         match event {

@@ -888,7 +888,7 @@ fn chunks_are_cut_at_every_second_of_stack_time() {
 }
 
 /// Messages read back through [`for_each_record`], and the error that stopped it.
-fn read_back(bytes: &[u8]) -> (usize, Option<String>) {
+fn read_back(bytes: &[u8]) -> (usize, Option<ReadStop>) {
     let mut messages = 0;
     let end = for_each_record(bytes, |record| {
         if matches!(record, mcap::records::Record::Message { .. }) {
@@ -897,7 +897,7 @@ fn read_back(bytes: &[u8]) -> (usize, Option<String>) {
         Ok::<_, ()>(())
     })
     .unwrap();
-    (messages, end.map(|e| e.to_string()))
+    (messages, end)
 }
 
 /// A damaged chunk stops the reading with a reason, wherever the damage is.
@@ -907,7 +907,10 @@ fn read_back(bytes: &[u8]) -> (usize, Option<String>) {
 fn a_damaged_chunk_stops_the_reading_with_a_reason_and_never_aborts() {
     let (bytes, _) = record_stack(30, 0, false, &RecordingOptions::default());
     let (all, end) = read_back(&bytes);
-    assert_eq!(end, None, "an undamaged file reads to its end");
+    assert!(end.is_none(), "an undamaged file reads to its end: {end:?}");
+    // Cut in half, as by a SIGKILL: it stops at the cut, and says it was cut.
+    let (before_cut, end) = read_back(&bytes[..bytes.len() / 2]);
+    assert!(end.is_some_and(|stop| stop.cut_short) && before_cut < all);
     assert_eq!(all, all_messages(&bytes).len());
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
     let chunk = &summary.chunk_indexes[0];
@@ -923,9 +926,12 @@ fn a_damaged_chunk_stops_the_reading_with_a_reason_and_never_aborts() {
         let mut damaged = bytes.clone();
         damaged[records_at + at] ^= 0x10;
         let (messages, end) = read_back(&damaged);
-        let reason =
-            end.unwrap_or_else(|| panic!("damage at byte {at} of the chunk went unnoticed"));
-        assert!(messages < all, "{reason}");
+        let stop = end.unwrap_or_else(|| panic!("damage at byte {at} of the chunk went unnoticed"));
+        assert!(
+            !stop.cut_short,
+            "a finished file is damaged, not cut short: {stop}"
+        );
+        assert!(messages < all, "{stop}");
     }
 }
 
