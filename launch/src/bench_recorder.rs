@@ -2,9 +2,11 @@
 //! in lockstep, alternately without a recorder and with one, several times;
 //! the medians of wall time and of the CPU time of every process, and their
 //! ratios. Alternating runs in one process, so a machine that gets busier or
-//! quieter during the bench affects both sides alike. The report that a
-//! scenario launch prints afterwards is not part of the stack, so it is not
-//! timed.
+//! quieter during the bench affects both sides alike. The two runs of a round
+//! are a pair: the median of the pairs' ratios comes with a distribution-free
+//! confidence interval ([`MedianInterval`]), so a bench says how sure it is of
+//! its overhead, not just what it saw once. The report that a scenario launch
+//! prints afterwards is not part of the stack, so it is not timed.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -41,6 +43,9 @@ pub struct RecorderBench {
     /// Median wall time with / without, minus one (the goal: ≤ 0.10).
     pub wall_overhead: f64,
     pub cpu_overhead: f64,
+    /// Wall time with / without, minus one, of each round's two runs: their
+    /// median and its confidence interval.
+    pub paired_wall_overhead: MedianInterval,
     pub recording_bytes: u64,
 }
 
@@ -90,6 +95,12 @@ pub fn run(file: &Path, runs: usize, json: bool) -> Result<()> {
     })();
     let _ = std::fs::remove_dir_all(&dir);
     result?;
+    let mut paired: Vec<f64> = without
+        .iter()
+        .zip(&with)
+        .map(|(a, b)| b.wall_s / a.wall_s - 1.0)
+        .collect();
+    let paired_wall_overhead = MedianInterval::of(&mut paired);
     let without = side(without);
     let with = side(with);
     let bench = RecorderBench {
@@ -97,6 +108,7 @@ pub fn run(file: &Path, runs: usize, json: bool) -> Result<()> {
         stack_seconds,
         wall_overhead: with.wall_s_median / without.wall_s_median - 1.0,
         cpu_overhead: with.cpu_s_median / without.cpu_s_median - 1.0,
+        paired_wall_overhead,
         without_recorder: without,
         with_recorder: with,
         recording_bytes,
@@ -133,7 +145,75 @@ pub fn table(b: &RecorderBench) -> String {
         b.cpu_overhead * 100.0,
         b.recording_bytes as f64 / 1e6
     ));
+    let p = &b.paired_wall_overhead;
+    out.push_str(&format!(
+        "paired runs: median {:+.1} % wall, {:.0} % confidence interval {:+.1} % to {:+.1} % ({} pairs)\n",
+        p.median * 100.0,
+        p.coverage * 100.0,
+        p.low * 100.0,
+        p.high * 100.0,
+        p.samples
+    ));
     out
+}
+
+/// The median of a sample and a confidence interval for the median of what it
+/// was drawn from, assuming nothing of its distribution: the order statistics
+/// x₍ₖ₎ and x₍ₙ₊₁₋ₖ₎, which hold the median with probability
+/// 1 − 2·P(Binomial(n, ½) < k). `k` is the largest whose coverage is still at
+/// least 95 %; below 6 samples none is, and the interval is the whole range
+/// with the coverage it has (5 samples: 93.75 %).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MedianInterval {
+    pub median: f64,
+    pub low: f64,
+    pub high: f64,
+    /// The probability that the interval holds the true median.
+    pub coverage: f64,
+    pub samples: usize,
+}
+
+impl MedianInterval {
+    pub fn of(values: &mut [f64]) -> MedianInterval {
+        let n = values.len();
+        let median = median(values);
+        if n == 0 {
+            return MedianInterval {
+                median,
+                low: f64::NAN,
+                high: f64::NAN,
+                coverage: 0.0,
+                samples: 0,
+            };
+        }
+        // P(B < k) for k = 1, 2, …: the interval [x(k), x(n+1-k)] covers 1 - 2 P(B < k).
+        let mut k = 1;
+        let mut below = binomial_half_pmf(n, 0);
+        let mut coverage = 1.0 - 2.0 * below;
+        while k < n.div_ceil(2) {
+            let next_below = below + binomial_half_pmf(n, k);
+            let next_coverage = 1.0 - 2.0 * next_below;
+            if next_coverage < 0.95 {
+                break;
+            }
+            below = next_below;
+            coverage = next_coverage;
+            k += 1;
+        }
+        MedianInterval {
+            median,
+            low: values[k - 1],
+            high: values[n - k],
+            coverage,
+            samples: n,
+        }
+    }
+}
+
+/// P(Binomial(n, ½) = k), in logarithms so that large `n` neither overflows nor underflows.
+fn binomial_half_pmf(n: usize, k: usize) -> f64 {
+    let ln_choose: f64 = (0..k).map(|i| ((n - i) as f64 / (i + 1) as f64).ln()).sum();
+    (ln_choose - n as f64 * std::f64::consts::LN_2).exp()
 }
 
 fn side(runs: Vec<RunTimes>) -> Side {
@@ -146,6 +226,7 @@ fn side(runs: Vec<RunTimes>) -> Side {
     }
 }
 
+/// The median; sorts `v`.
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     match v.len() {
@@ -216,4 +297,43 @@ fn children_cpu_s() -> f64 {
 /// The scenario the bench runs by default: chapter 5, Table 5.1.
 pub fn default_manifest() -> PathBuf {
     PathBuf::from("launch/sim/flexible.toml")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nine_pairs_give_the_second_and_eighth_of_them_with_96_percent_coverage() {
+        // Shuffled, so that the interval must come from the sorted order.
+        let mut v = [0.09, 0.02, 0.07, 0.01, 0.05, 0.08, 0.03, 0.06, 0.04];
+        let ci = MedianInterval::of(&mut v);
+        assert_eq!(ci.median, 0.05);
+        assert_eq!((ci.low, ci.high), (0.02, 0.08));
+        // 1 - 2 (1 + 9) / 512
+        assert!((ci.coverage - (1.0 - 20.0 / 512.0)).abs() < 1e-12);
+        assert_eq!(ci.samples, 9);
+    }
+
+    #[test]
+    fn too_few_pairs_for_95_percent_give_the_whole_range_and_say_how_sure_it_is() {
+        let mut v = [0.3, 0.1, 0.2, 0.5, 0.4];
+        let ci = MedianInterval::of(&mut v);
+        assert_eq!((ci.low, ci.median, ci.high), (0.1, 0.3, 0.5));
+        assert!((ci.coverage - 0.9375).abs() < 1e-12);
+        let ci = MedianInterval::of(&mut [0.25]);
+        assert_eq!((ci.low, ci.median, ci.high), (0.25, 0.25, 0.25));
+        assert!(MedianInterval::of(&mut []).low.is_nan());
+    }
+
+    #[test]
+    fn the_interval_narrows_with_more_pairs_and_keeps_95_percent() {
+        let mut v: Vec<f64> = (0..100).map(f64::from).collect();
+        let ci = MedianInterval::of(&mut v);
+        // The textbook interval for n = 100: x(40) to x(61), 96.5 %.
+        assert_eq!((ci.low, ci.high), (39.0, 60.0));
+        assert!(ci.coverage >= 0.95 && ci.coverage < 0.97, "{}", ci.coverage);
+        let total: f64 = (0..=2000).map(|k| binomial_half_pmf(2000, k)).sum();
+        assert!((total - 1.0).abs() < 1e-9, "{total}");
+    }
 }

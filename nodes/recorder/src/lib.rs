@@ -693,31 +693,39 @@ impl<W: Write + Seek> Output<W> {
         meta: &Meta,
         value: &S,
     ) -> Result<(), RecordError> {
-        self.json_formatted(channel, meta, value, serde_json::ser::CompactFormatter)
+        self.json.clear();
+        serde_json::to_writer(&mut self.json, value)?;
+        self.write_json(channel, meta)
     }
 
-    /// [`Self::json`] with numbers printed by `formatter`.
-    pub(crate) fn json_formatted<S: Serialize + ?Sized, F: serde_json::ser::Formatter>(
+    /// [`Self::json`] of the struct `head`, its closing brace held back while
+    /// `tail` appends further `,"name":value` members: for arrays too long to
+    /// write through serde one number at a time.
+    pub(crate) fn json_extended<S: Serialize + ?Sized>(
         &mut self,
         channel: u16,
         meta: &Meta,
-        value: &S,
-        formatter: F,
+        head: &S,
+        tail: impl FnOnce(&mut Vec<u8>) -> Result<(), RecordError>,
     ) -> Result<(), RecordError> {
         self.json.clear();
-        value.serialize(&mut serde_json::Serializer::with_formatter(
-            &mut self.json,
-            formatter,
-        ))?;
-        let header = MessageHeader {
-            channel_id: channel,
-            sequence: meta.sequence,
-            log_time: meta.log_time,
-            publish_time: meta.publish_time,
-        };
-        self.writer.write_to_known_channel(&header, &self.json)?;
-        self.messages += 1;
-        Ok(())
+        serde_json::to_writer(&mut self.json, head)?;
+        if self.json.pop() != Some(b'}') {
+            return Err(RecordError::Options(
+                "a view extended with members must be a struct".into(),
+            ));
+        }
+        tail(&mut self.json)?;
+        self.json.push(b'}');
+        self.write_json(channel, meta)
+    }
+
+    /// Writes the JSON buffer as a message.
+    fn write_json(&mut self, channel: u16, meta: &Meta) -> Result<(), RecordError> {
+        let json = std::mem::take(&mut self.json);
+        let written = self.write(channel, meta, &json);
+        self.json = json;
+        written
     }
 
     /// A JSON channel with its schema (the writer reuses a schema of equal content).

@@ -38,10 +38,16 @@ struct Staged<T> {
 }
 
 /// The messages of one topic waiting for their tick to be committed.
+///
+/// Each waits in a box of its own, recycled once written: a message is copied
+/// once, out of shared memory into its box, and never moved again (a 32 KB
+/// leader track copied into a queue slot and back out cost two more copies).
 #[derive(Debug)]
 pub struct TopicQueue<T> {
     topic: String,
-    items: VecDeque<Staged<T>>,
+    items: VecDeque<Box<Staged<T>>>,
+    /// Boxes written and free for the next messages.
+    spare: Vec<Box<Staged<T>>>,
     initial_capacity: usize,
     last_seq: Option<u64>,
     grew: bool,
@@ -55,6 +61,7 @@ impl<T: Recordable> TopicQueue<T> {
         TopicQueue {
             topic: topic.into(),
             items: VecDeque::with_capacity(capacity.max(1)),
+            spare: Vec::with_capacity(capacity.max(1)),
             initial_capacity: capacity.max(1),
             last_seq: None,
             grew: false,
@@ -84,11 +91,20 @@ impl<T: Recordable> TopicQueue<T> {
                 self.initial_capacity
             );
         }
-        self.items.push_back(Staged {
-            msg: *msg,
-            lost_before,
-            restarted,
-        });
+        let staged = match self.spare.pop() {
+            Some(mut slot) => {
+                slot.msg = *msg;
+                slot.lost_before = lost_before;
+                slot.restarted = restarted;
+                slot
+            }
+            None => Box::new(Staged {
+                msg: *msg,
+                lost_before,
+                restarted,
+            }),
+        };
+        self.items.push_back(staged);
     }
 
     pub fn topic(&self) -> &str {
@@ -139,6 +155,23 @@ impl<T: Recordable, W: Write + Seek> Staging<W> for TopicQueue<T> {
         let Some(staged) = self.items.pop_front() else {
             return Ok(());
         };
+        let written = self.write_staged(&staged, rec, log_time_ns);
+        self.spare.push(staged);
+        written
+    }
+
+    fn declare(&self, rec: &mut Recording<W>) -> Result<(), RecordError> {
+        rec.declare::<T>(&self.topic)
+    }
+}
+
+impl<T: Recordable> TopicQueue<T> {
+    fn write_staged<W: Write + Seek>(
+        &self,
+        staged: &Staged<T>,
+        rec: &mut Recording<W>,
+        log_time_ns: u64,
+    ) -> Result<(), RecordError> {
         if staged.lost_before > 0 {
             let text = format!(
                 "{}: {} message(s) lost before seq {}",
@@ -157,10 +190,6 @@ impl<T: Recordable, W: Write + Seek> Staging<W> for TopicQueue<T> {
             rec.log(log_time_ns, LogLevel::Warning, "recorder", &text)?;
         }
         rec.record(&self.topic, &staged.msg, log_time_ns)
-    }
-
-    fn declare(&self, rec: &mut Recording<W>) -> Result<(), RecordError> {
-        rec.declare::<T>(&self.topic)
     }
 }
 

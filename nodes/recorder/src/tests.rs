@@ -1239,16 +1239,16 @@ fn params_defaults_validate_and_unknown_keys_are_refused() {
 }
 
 #[test]
-fn millimetre_formatter_prints_the_numbers_the_shortest_form_of_the_rounded_range_reads() {
+fn millimetre_arrays_print_the_numbers_the_shortest_form_of_the_rounded_range_reads() {
+    // The array as a member: `,"v":[…]`, shown as the array.
     let show = |values: &[f32]| -> String {
         let mut out = Vec::new();
-        values
-            .serialize(&mut serde_json::Serializer::with_formatter(
-                &mut out,
-                views::MillimetreFormatter,
-            ))
-            .unwrap();
-        String::from_utf8(out).unwrap()
+        views::push_millimetre_array(&mut out, "v", values.iter().copied()).unwrap();
+        String::from_utf8(out)
+            .unwrap()
+            .strip_prefix(",\"v\":")
+            .unwrap()
+            .to_owned()
     };
     assert_eq!(
         show(&[
@@ -1281,7 +1281,7 @@ fn millimetre_formatter_prints_the_numbers_the_shortest_form_of_the_rounded_rang
 }
 
 /// A range rounded to the millimetre in f32, as the scan views printed it
-/// before `MillimetreFormatter`.
+/// before they printed millimetres.
 fn round_to_mm(range_m: f32) -> f32 {
     (range_m * 1000.0).round() / 1000.0
 }

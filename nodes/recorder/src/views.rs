@@ -154,42 +154,61 @@ impl<W: Write + Seek> JsonOut<'_, W> {
         self.out.json(self.channel, &self.meta, value)
     }
 
-    /// [`Self::json`] with every `f32` of `value` printed at the millimetre
-    /// ([`MillimetreFormatter`]).
-    fn json_millimetres<S: Serialize>(&mut self, value: &S) -> Result<(), RecordError> {
-        self.out
-            .json_formatted(self.channel, &self.meta, value, MillimetreFormatter)
-    }
-}
-
-/// JSON whose `f32`s are printed rounded to the millimetre, as fixed-point
-/// decimals straight from the integer number of millimetres (`1.234`, `0.05`,
-/// `2`): for the scan views, whose only `f32`s are ranges and 0/1 intensities.
-/// The same numbers as the shortest round-trip form of the rounded value, at a
-/// fraction of its cost (formatting the scan views' floats was about a sixth of
-/// the recorder's CPU time). Everything else is `CompactFormatter`'s.
-pub(crate) struct MillimetreFormatter;
-
-impl serde_json::ser::Formatter for MillimetreFormatter {
-    fn write_f32<W: ?Sized + std::io::Write>(
+    /// [`Self::json`] of the struct `head` with more members after its own:
+    /// `tail` appends `,"name":value` pairs (see [`Output::json_extended`]).
+    fn json_extended<S: Serialize>(
         &mut self,
-        w: &mut W,
-        value: f32,
-    ) -> std::io::Result<()> {
-        // serde_json writes `null` for a non-finite float before it gets here.
-        let mm = (f64::from(value) * 1000.0).round();
-        if mm.abs() >= 1e15 {
-            return serde_json::ser::CompactFormatter.write_f32(w, value);
-        }
-        write_millimetres(w, mm as i64)
+        head: &S,
+        tail: impl FnOnce(&mut Vec<u8>) -> Result<(), RecordError>,
+    ) -> Result<(), RecordError> {
+        self.out.json_extended(self.channel, &self.meta, head, tail)
     }
 }
 
-/// `mm` millimetres as metres: `-`, the integer part, and the non-zero
-/// part of the three decimals.
-fn write_millimetres<W: ?Sized + std::io::Write>(w: &mut W, mm: i64) -> std::io::Result<()> {
-    let mut buf = [0u8; 24];
-    let mut at = buf.len();
+/// Appends `,"name":[…]` (`name` a key that needs no escaping), each value in
+/// metres printed rounded to the millimetre, as a fixed-point decimal straight
+/// from the integer number of millimetres (`1.234`, `0.05`, `2`; `null` if not
+/// finite, as serde_json prints it). The same numbers as the shortest
+/// round-trip form of the rounded value, at a fraction of its cost: the scan
+/// views' 2 × 1081 numbers, one serde call each, were a tenth of the
+/// recorder's CPU time.
+pub(crate) fn push_millimetre_array(
+    out: &mut Vec<u8>,
+    name: &'static str,
+    values: impl ExactSizeIterator<Item = f32>,
+) -> Result<(), serde_json::Error> {
+    // `,"name":[` and, per value, at most 21 bytes and a comma, `]`.
+    out.reserve(name.len() + 5 + 22 * values.len());
+    out.extend_from_slice(b",\"");
+    out.extend_from_slice(name.as_bytes());
+    out.extend_from_slice(b"\":[");
+    for (i, value) in values.enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        push_millimetres(out, value)?;
+    }
+    out.push(b']');
+    Ok(())
+}
+
+fn push_millimetres(out: &mut Vec<u8>, value: f32) -> Result<(), serde_json::Error> {
+    if !value.is_finite() {
+        out.extend_from_slice(b"null");
+        return Ok(());
+    }
+    // Exact in f64 (24 + 10 significant bits), so adding ½ and truncating is
+    // `round` (half away from zero) without its libm call.
+    let scaled = f64::from(value) * 1000.0;
+    if scaled.abs() >= 1e15 {
+        // Beyond any range: serde_json's shortest form.
+        return serde_json::to_writer(out, &value);
+    }
+    let mm = (scaled + 0.5f64.copysign(scaled)) as i64;
+    // Digits right to left, then pushed in order: one byte at a time beats a
+    // `memcpy` call for a handful of bytes.
+    let mut digits = [0u8; 24];
+    let mut at = digits.len();
     let magnitude = mm.unsigned_abs();
     let mut fraction = magnitude % 1000;
     if fraction != 0 {
@@ -200,16 +219,16 @@ fn write_millimetres<W: ?Sized + std::io::Write>(w: &mut W, mm: i64) -> std::io:
         }
         for _ in 0..places {
             at -= 1;
-            buf[at] = b'0' + (fraction % 10) as u8;
+            digits[at] = b'0' + (fraction % 10) as u8;
             fraction /= 10;
         }
         at -= 1;
-        buf[at] = b'.';
+        digits[at] = b'.';
     }
     let mut whole = magnitude / 1000;
     loop {
         at -= 1;
-        buf[at] = b'0' + (whole % 10) as u8;
+        digits[at] = b'0' + (whole % 10) as u8;
         whole /= 10;
         if whole == 0 {
             break;
@@ -217,9 +236,12 @@ fn write_millimetres<W: ?Sized + std::io::Write>(w: &mut W, mm: i64) -> std::io:
     }
     if mm < 0 {
         at -= 1;
-        buf[at] = b'-';
+        digits[at] = b'-';
     }
-    w.write_all(&buf[at..])
+    for &b in &digits[at..] {
+        out.push(b);
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------
@@ -411,15 +433,15 @@ sealed!(
     FormationReference
 );
 
+/// A `foxglove.LaserScan` but for its `ranges` and `intensities`, which
+/// follow it ([`push_millimetre_array`]).
 #[derive(Serialize)]
-struct LaserScanView<'a, R: Serialize, I: Serialize> {
+struct LaserScanHead<'a> {
     timestamp: Time,
     frame_id: &'a str,
     pose: Pose,
     start_angle: f64,
     end_angle: f64,
-    ranges: R,
-    intensities: I,
 }
 
 /// `/{r}/scan`, `foxglove.LaserScan` in `{r}/laser` (in `{r}/base_link` for a
@@ -440,27 +462,26 @@ impl Recordable for LaserScan {
         let n = self.len();
         let timestamp = cx.stamp();
         cx.emit(ch, |reg, entry, w| {
-            let value = {
-                let mounted = entry
-                    .robot
-                    .is_none_or(|i| reg.robots[i].setup.laser_mount.is_some());
-                LaserScanView {
-                    timestamp,
-                    frame_id: if mounted {
-                        &entry.frames.laser
-                    } else {
-                        &entry.frames.base_link
-                    },
-                    pose: Pose::IDENTITY,
-                    start_angle: self.angle_min_rad,
-                    end_angle: self.angle_rad(n.saturating_sub(1)),
-                    ranges: SeqOf(move || (0..n).map(|i| self.range_m(i).unwrap_or(0.0))),
-                    intensities: SeqOf(move || {
-                        (0..n).map(|i| if self.is_valid(i) { 1.0f32 } else { 0.0 })
-                    }),
-                }
+            let mounted = entry
+                .robot
+                .is_none_or(|i| reg.robots[i].setup.laser_mount.is_some());
+            let head = LaserScanHead {
+                timestamp,
+                frame_id: if mounted {
+                    &entry.frames.laser
+                } else {
+                    &entry.frames.base_link
+                },
+                pose: Pose::IDENTITY,
+                start_angle: self.angle_min_rad,
+                end_angle: self.angle_rad(n.saturating_sub(1)),
             };
-            w.json_millimetres(&value)
+            w.json_extended(&head, |out| {
+                let ranges = (0..n).map(|i| self.range_m(i).unwrap_or(0.0));
+                push_millimetre_array(out, "ranges", ranges)?;
+                let validity = (0..n).map(|i| if self.is_valid(i) { 1.0f32 } else { 0.0 });
+                Ok(push_millimetre_array(out, "intensities", validity)?)
+            })
         })
     }
 }
