@@ -680,16 +680,18 @@ fn a_recorder_killed_mid_run_leaves_a_file_readable_to_its_last_flush() {
     let rt = support::test_runtime(&domain, "watcher");
     let clock = rt.subscribe(&names::CLOCK.name()).unwrap();
     let mut newest = 0;
+    // At 5 s the file holds at least 2 s: the recorder may be the simulator's
+    // window behind (56 steps, 1.9 s here) and flushes once a second.
     let ran = wait_until(TIMEOUT, || {
         let _ = clock.wait_for_wakeup(Duration::from_millis(20));
         if let Some(tick) = clock.latest().unwrap() {
             newest = newest.max(tick.header.stamp_ns);
         }
-        newest >= 4_000_000_000 || stack.child.try_wait().unwrap().is_some()
+        newest >= 5_000_000_000 || stack.child.try_wait().unwrap().is_some()
     });
     assert!(
-        ran && newest >= 4_000_000_000,
-        "the run did not reach 4 s: {:#?}",
+        ran && newest >= 5_000_000_000,
+        "the run did not reach 5 s: {:#?}",
         stack.drain_log()
     );
     let pid: i32 = stack

@@ -46,7 +46,9 @@ pub struct SimParams {
     /// before the simulator waits for it, so that it never loses a message.
     /// 1..=56: the recorder's queues hold 64 messages a topic, one a step, plus
     /// its commit lag. A wide window lets a recorder at idle priority catch up
-    /// in the gaps instead of holding the step.
+    /// in the gaps instead of holding the step: the default is the widest (at
+    /// 32, Table 5.1 held up to 225 steps a run for the recorder, 0.36 s; at
+    /// 56, none in 9 runs).
     #[serde(default = "default_recorder_window")]
     pub recorder_window_steps: u64,
     /// Replaces the URDF's camera detection values for every robot, e.g. to
@@ -159,7 +161,7 @@ fn default_start_timeout_s() -> f64 {
     10.0
 }
 fn default_recorder_window() -> u64 {
-    32
+    56
 }
 
 impl Default for SimParams {

@@ -52,8 +52,9 @@ pub struct RecorderParams {
     /// Queue of each subscriber (at most the topics' `max_buffer`, 64).
     pub subscriber_buffer: usize,
     /// Messages per topic the recorder holds before its queue grows (lockstep:
-    /// the default covers the default window of 32, so a recorder that polls
-    /// several ticks at a time never has to grow a queue).
+    /// the default covers the simulator's default window of 56 and the commit
+    /// lag, so a recorder that polls several ticks at a time never has to grow
+    /// a queue).
     pub staging_capacity: usize,
     /// Run at `SCHED_IDLE` (CPU time that nothing else wants, first), so that
     /// recording takes as little as it can from the control path; in lockstep
@@ -74,7 +75,7 @@ impl Default for RecorderParams {
             lockstep_poll_interval_ms: 5,
             commit_lag_ticks: 2,
             subscriber_buffer: 64,
-            staging_capacity: 40,
+            staging_capacity: 64,
             idle_priority: true,
         }
     }
