@@ -296,6 +296,47 @@ fn a_silent_controller_is_stopped_each_step_and_the_run_goes_on() {
     );
 }
 
+/// Ctrl-C while the simulator waits for its controllers (here: none ever
+/// comes, and it would wait ten minutes): it stops at once, by itself, instead
+/// of making the launcher kill it after the grace period.
+#[test]
+fn an_interrupt_while_waiting_for_controllers_stops_the_simulator_cleanly() {
+    let domain = unique_domain("startint");
+    let manifest = sim_manifest(
+        "startint",
+        "[robots.r0]\nurdf = \"URDF\"\nstart = { x_m = 0.0, y_m = 0.0 }",
+        None,
+        "start_timeout_s = 600.0",
+        10.0,
+    );
+    let mut stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    assert!(
+        wait_until(TIMEOUT, || stack
+            .drain_log()
+            .iter()
+            .any(|l| l.contains("sim ready"))),
+        "the simulator never became ready: {:?}",
+        stack.log
+    );
+    stack.interrupt();
+    let status = stack
+        .wait_exit(TIMEOUT)
+        .expect("the launcher hung after Ctrl-C");
+    let log = stack.log.join("\n");
+    assert!(
+        log.contains("stopping before the first step") && log.contains("stopped by signal"),
+        "the simulator did not stop by itself: {log}"
+    );
+    assert!(
+        !log.contains("killing it"),
+        "the simulator had to be killed: {log}"
+    );
+    assert!(
+        status.code().is_some(),
+        "the launcher died of a signal: {status:?}"
+    );
+}
+
 #[test]
 fn bad_robots_and_worlds_are_refused_before_anything_starts() {
     let repo = support::repo();

@@ -112,7 +112,10 @@ pub fn run(
     }
     let exit = match rt.mode() {
         Mode::Lockstep => {
-            wait_for_controllers(&sim, &robots, &cmds);
+            if !wait_for_controllers(rt, &sim, &robots, &cmds) {
+                tracing::info!("stopping before the first step");
+                return Ok(LoopExit::Signal);
+            }
             publish_step(&mut sim, &mut robots)?;
             let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
             let mut received = vec![false; robots.len()];
@@ -267,15 +270,20 @@ fn wait_for_recorder(
 /// robot's command topic has a publisher, so that step 0 is not a miss. The
 /// launcher starts controllers after the simulator is ready, and a controller
 /// opens its inputs before its command output, so its inputs are connected
-/// too when its publisher appears.
+/// too when its publisher appears. False if SIGINT or SIGTERM came first: the
+/// stack is being stopped before it started.
 fn wait_for_controllers(
+    rt: &Runtime,
     sim: &Simulation,
     robots: &[RobotPorts],
     cmds: &[Subscription<BaseCommand>],
-) {
+) -> bool {
     let timeout = Duration::from_secs_f64(sim.params().start_timeout_s);
     let start = Instant::now();
     loop {
+        if rt.stop_pending() {
+            return false;
+        }
         let missing: Vec<&str> = robots
             .iter()
             .enumerate()
@@ -283,7 +291,7 @@ fn wait_for_controllers(
             .map(|(i, _)| sim.robot_name(i))
             .collect();
         if missing.is_empty() {
-            return;
+            return true;
         }
         if start.elapsed() >= timeout {
             tracing::warn!(
@@ -291,7 +299,7 @@ fn wait_for_controllers(
                 missing.join(", "),
                 timeout.as_secs_f64()
             );
-            return;
+            return true;
         }
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -369,6 +369,11 @@ impl SignalPipe {
         self.read.as_raw_fd()
     }
 
+    /// True if SIGINT or SIGTERM arrived and [`Self::take`] has not taken it.
+    pub(super) fn pending(&self) -> bool {
+        self.received.load(Ordering::SeqCst)
+    }
+
     /// True (once per signal) if SIGINT or SIGTERM arrived; drains the pipe
     /// first if `pipe_readable`. The handler sets the flag before it writes
     /// the pipe, so a signal is never missed: either the flag is seen here, or

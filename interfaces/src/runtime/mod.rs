@@ -323,6 +323,14 @@ impl Runtime {
         self.shutdown.store(true, Ordering::Relaxed);
     }
 
+    /// True once SIGINT or SIGTERM has arrived (or a shutdown was requested)
+    /// and no [`Runtime::run_loop`] has taken it yet: for a wait before the loop
+    /// starts, which should give up rather than make the launcher kill it. The
+    /// next `run_loop` still sees the signal and ends at once.
+    pub fn stop_pending(&self) -> bool {
+        self.signals.pending() || self.shutdown.load(Ordering::Relaxed)
+    }
+
     pub fn clock(&self) -> &Clock {
         &self.clock
     }
