@@ -347,6 +347,12 @@ fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
     let rt = support::test_runtime(&domain, "driver");
     let mut input = rt.publish(&TopicName::<Stamp>::new("alloc/in")).unwrap();
     let output = rt.subscribe(&TopicName::<Stamp>::new("alloc/out")).unwrap();
+    // The relay subscribes to its input before it opens its output: once its
+    // publisher is there, a stamp sent now cannot miss it (and be lost).
+    assert!(
+        wait_until(TIMEOUT, || output.port_counts().0 >= 1),
+        "the relay never opened its output"
+    );
 
     let mut cycle = |seq: u64| {
         input.publish(&Stamp::originate(0, 1, seq, seq)).unwrap();
