@@ -84,3 +84,94 @@ fn a_short_latency_bench_measures_every_hop_and_every_series() {
         assert!(report["allocations"].is_u64(), "not counted: {report}");
     }
 }
+
+/// Every process of this machine whose environment or arguments name a domain
+/// starting with `stem` (the launcher hands its domain to its children in the
+/// environment, the benches to their helpers as an argument).
+fn processes_in_domains(stem: &str) -> Vec<u32> {
+    let needle = format!("ECHELON_DOMAIN={stem}");
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            let environ = std::fs::read(format!("/proc/{pid}/environ")).unwrap_or_default();
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            environ
+                .split(|b| *b == 0)
+                .any(|var| var.starts_with(needle.as_bytes()))
+                || cmdline
+                    .split(|b| *b == 0)
+                    .any(|arg| arg.starts_with(stem.as_bytes()))
+        })
+        .collect()
+}
+
+/// Files below `dir` whose name contains `part`.
+fn files_containing(dir: &std::path::Path, part: &str) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        if path.is_dir() {
+            found.extend(files_containing(&path, part));
+        } else if entry.file_name().to_string_lossy().contains(part) {
+            found.push(path);
+        }
+    }
+    found
+}
+
+/// Issue 18 item 13: a bench that hung (a pipeline stage that stopped waking)
+/// printed nothing for minutes. Now every bench has an overall timeout: past
+/// it, the bench fails, says how long it ran and what it was doing, and leaves
+/// no process and no shared memory behind.
+#[test]
+fn a_bench_past_its_timeout_fails_saying_where_it_stood_and_leaves_nothing() {
+    // 100 000 samples take a minute or more; a 3 s timeout ends it early.
+    let child = Command::new(support::echelon())
+        .args([
+            "bench",
+            "latency",
+            "--samples",
+            "100000",
+            "--timeout-s",
+            "3",
+        ])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "the bench succeeded: {stderr}");
+    assert!(
+        stderr.contains("echelon bench latency: ran ")
+            && stderr.contains("no result within its timeout of 3 s")
+            && stderr.contains("last progress \"latency: "),
+        "the bench did not say where it stood:\n{stderr}"
+    );
+    assert!(output.stdout.is_empty(), "a result was printed");
+
+    // The bench's domains are named `{stem}-{pid:x}-…`: none of their
+    // processes or files may remain.
+    let tag = format!("-{pid:x}-");
+    let mut left = Vec::new();
+    let gone = support::wait_until(std::time::Duration::from_secs(20), || {
+        left = ["benchlatency", "bench", "benchchain"]
+            .iter()
+            .flat_map(|stem| processes_in_domains(&format!("{stem}{tag}")))
+            .collect();
+        left.is_empty()
+    });
+    assert!(gone, "processes of the bench still run: {left:?}");
+    let files: Vec<_> = files_containing(std::path::Path::new("/dev/shm"), &tag)
+        .into_iter()
+        .filter(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            name.starts_with("bench")
+        })
+        .collect();
+    assert!(files.is_empty(), "the bench left shared memory: {files:?}");
+}

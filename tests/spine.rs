@@ -583,3 +583,89 @@ fn no_algorithm_or_driver_reads_the_ground_truth() {
         }
     }
 }
+
+/// The files a domain has on this machine: its shared memory under
+/// `/dev/shm`, iceoryx2's node and service files below it.
+fn domain_files(domain: &Domain) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+        for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                walk(&path, prefix, found);
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path);
+            }
+        }
+    }
+    let mut found = Vec::new();
+    walk(
+        std::path::Path::new("/dev/shm"),
+        &domain.prefix(),
+        &mut found,
+    );
+    found
+}
+
+/// Issue 18 item 12: `echelon node` started by hand left iceoryx2's
+/// management segment (`…global_mgmt`) behind on every run. The last process
+/// of a domain to exit cleanly now removes what the domain left.
+#[test]
+fn a_node_started_by_hand_leaves_no_shared_memory_after_a_clean_exit() {
+    let domain = unique_domain("byhand");
+    let manifest = chain_manifest("byhand", 3, "");
+    let mut node = Command::new(support::echelon())
+        .args(["node", "--process", "ticker", "--domain", domain.name()])
+        .arg("--manifest")
+        .arg(&manifest)
+        .stdin(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Its topic's service exists once it runs (its signal handling is set up
+    // before it opens a port).
+    assert!(
+        wait_until(TIMEOUT, || domain_files(&domain)
+            .iter()
+            .any(|f| f.to_string_lossy().ends_with(".service"))),
+        "the node never opened its topic"
+    );
+    unsafe { libc::kill(node.id() as i32, libc::SIGINT) };
+    let mut status = None;
+    assert!(wait_until(TIMEOUT, || {
+        status = node.try_wait().unwrap();
+        status.is_some()
+    }));
+    assert!(status.unwrap().success(), "{status:?}");
+    let left = domain_files(&domain);
+    assert!(left.is_empty(), "a clean exit left {left:?}");
+}
+
+/// Issue 18 item 12: a SIGKILLed launcher cannot clean up; its children stop
+/// (they get SIGTERM when it dies), and the last of them removes the domain.
+#[test]
+fn the_children_of_a_killed_launcher_leave_no_shared_memory() {
+    let domain = unique_domain("orphans");
+    let manifest = chain_manifest("orphans", 4, "");
+    let stack = LaunchedStack::launch(&manifest, &domain, &[]);
+    let pids = {
+        let rt = support::test_runtime(&domain, "probe");
+        let out = rt.subscribe(&TopicName::<Stamp>::new("demo/out")).unwrap();
+        let first = wait_for_stamp(&rt, &out, |s| s.hops == 2).expect("stack did not come up");
+        first.path_pids
+    };
+    sigkill(stack.child.id());
+    let children: Vec<u32> = pids.into_iter().filter(|p| *p > 0).collect();
+    assert!(
+        wait_until(TIMEOUT, || children.iter().all(|p| !pid_alive(*p))),
+        "the children outlived their launcher"
+    );
+    let mut left = Vec::new();
+    assert!(
+        wait_until(TIMEOUT, || {
+            left = domain_files(&domain);
+            left.is_empty()
+        }),
+        "the stack left {left:?}"
+    );
+    drop(stack);
+}

@@ -100,6 +100,10 @@ ping_payload!(Ping6k, 6144, "echelon/bench/Ping6k/v1");
 pub struct BenchArgs {
     #[command(subcommand)]
     pub which: BenchKind,
+    /// Fail the bench if it has no result after this long, seconds (default:
+    /// generous for the bench and its arguments; see `echelon bench KIND --help`).
+    #[arg(long, global = true)]
+    pub timeout_s: Option<f64>,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -228,6 +232,13 @@ struct IpcRow {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    if let Some((name, default)) = watched(&args.which) {
+        let seconds = args.timeout_s.unwrap_or(default);
+        if !(seconds.is_finite() && seconds > 0.0) {
+            bail!("--timeout-s must be a positive number of seconds, got {seconds}");
+        }
+        crate::bench_watchdog::start(name, Duration::from_secs_f64(seconds))?;
+    }
     match args.which {
         BenchKind::Ipc { samples, json } => ipc(samples, json),
         BenchKind::Sim { seconds, json } => crate::bench_sim::run(seconds, json),
@@ -241,6 +252,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             steps,
             json,
         } => {
+            crate::bench_watchdog::progress("estimator", &format!("{particles:?} particles"));
             let rows = estimator_rows(&particles, steps);
             if json {
                 println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -274,12 +286,53 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
 }
 
+/// The name and default timeout (s) of a bench the watchdog guards; `None` for
+/// the internal helper processes (they die with their bench). The defaults
+/// are several times what each bench takes on a loaded 2-core machine.
+fn watched(which: &BenchKind) -> Option<(&'static str, f64)> {
+    // Nonsense arguments (a rate of 0) are the bench's to refuse, with its own
+    // message: the timeout stays finite whatever they are.
+    let finite = |s: f64| {
+        if s.is_finite() {
+            s.min(86_400.0)
+        } else {
+            600.0
+        }
+    };
+    let (name, seconds) = match which {
+        BenchKind::Ipc { samples, .. } => ("ipc", 120.0 + *samples as f64 * 0.01),
+        BenchKind::Sim { seconds, .. } => ("sim", 120.0 + seconds),
+        BenchKind::Recorder { runs, .. } => ("recorder", 120.0 + 120.0 * *runs as f64),
+        BenchKind::Estimator {
+            particles, steps, ..
+        } => (
+            "estimator",
+            120.0 + particles.iter().sum::<usize>() as f64 * *steps as f64 * 1e-6,
+        ),
+        BenchKind::Latency(args) => ("latency", crate::bench_latency::timeout_s(args)),
+        BenchKind::Bridge(args) => ("bridge", 120.0 + 20.0 * args.samples as f64 / args.rate_hz),
+        BenchKind::All { samples, .. } => (
+            "all",
+            600.0
+                + crate::bench_latency::timeout_s(&crate::bench_latency::LatencyArgs::all(
+                    *samples,
+                )),
+        ),
+        BenchKind::Stage(_) | BenchKind::Peer { .. } => return None,
+    };
+    Some((name, finite(seconds)))
+}
+
 fn ipc(samples: usize, json: bool) -> Result<()> {
     if samples == 0 {
         bail!("--samples must be at least 1");
     }
     let mut rows = Vec::new();
     for size in [Ping64::SIZE, Ping6k::SIZE] {
+        crate::bench_watchdog::progress(
+            "ipc",
+            &format!("{size} B over iceoryx2, then a Unix socket"),
+        );
         let mut iox = match size {
             64 => iceoryx_pingpong::<Ping64>(samples)?,
             _ => iceoryx_pingpong::<Ping6k>(samples)?,
@@ -351,13 +404,14 @@ pub(crate) fn floor_wakeup_ns(round_trips: usize) -> Result<Vec<u64>> {
 }
 
 fn spawn_peer(args: &[String]) -> Result<Child> {
-    Command::new(std::env::current_exe()?)
-        .arg("bench")
-        .arg("peer")
-        .args(args)
-        .stdin(Stdio::null())
-        .spawn()
-        .context("start the bench peer")
+    crate::bench_watchdog::spawn(
+        Command::new(std::env::current_exe()?)
+            .arg("bench")
+            .arg("peer")
+            .args(args)
+            .stdin(Stdio::null()),
+    )
+    .context("start the bench peer")
 }
 
 fn iceoryx_pingpong<T: Stamped>(samples: usize) -> Result<Vec<u64>> {
@@ -446,6 +500,7 @@ fn uds_pingpong(size: usize, samples: usize) -> Result<Vec<u64>> {
 
 /// A bench process's membership of `domain`, in real time.
 pub(crate) fn runtime(domain: &Domain, name: &str) -> Result<Runtime> {
+    crate::bench_watchdog::register_domain(domain);
     Ok(Runtime::start(RuntimeConfig {
         name: name.to_owned(),
         domain: domain.clone(),

@@ -6,23 +6,19 @@ use std::path::Path;
 use anyhow::{Context, Result};
 
 use crate::bench_latency::{self, LatencyArgs};
+use crate::bench_watchdog::progress;
 
 pub fn run(samples: usize, output: Option<&Path>) -> Result<()> {
-    let latency = bench_latency::run(&LatencyArgs {
-        samples,
-        rate_hz: 2000.0,
-        particles: 100,
-        json: false,
-    })?;
-    eprintln!("echelon bench all: bridge");
+    let latency = bench_latency::run(&LatencyArgs::all(samples))?;
+    progress("all", "bridge");
     let bridge = crate::bench_bridge::run(&crate::bench_bridge::BridgeArgs {
         samples: (samples / 20).max(100),
         rate_hz: 500.0,
         json: false,
     })?;
-    eprintln!("echelon bench all: estimator");
+    progress("all", "estimator");
     let estimator = crate::bench::estimator_rows(&[1000, 6000, 100_000], 200);
-    eprintln!("echelon bench all: simulator");
+    progress("all", "simulator");
     let sim = crate::bench_sim::measure(160.0)?;
 
     let mut md = String::from("## echelon bench all\n\n### Latency\n\n");

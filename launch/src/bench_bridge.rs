@@ -96,6 +96,13 @@ pub fn run(args: &BridgeArgs) -> Result<BridgeBench> {
     }
     let dir = std::env::temp_dir().join(format!("echelon-bench-bridge-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+    crate::bench_watchdog::progress(
+        "bridge",
+        &format!(
+            "{} samples through two bridges at {} Hz",
+            args.samples, args.rate_hz
+        ),
+    );
     let result = measure(args, &dir);
     let _ = std::fs::remove_dir_all(&dir);
     result
@@ -114,16 +121,17 @@ fn measure(args: &BridgeArgs, dir: &Path) -> Result<BridgeBench> {
         .with_context(|| format!("create {}", log_path.display()))?;
     let domain = Domain::generate("bench-bridge");
     let far = domain.sub("b")?;
-    let child = Command::new(std::env::current_exe()?)
-        .arg("launch")
-        .arg(&file)
-        .arg("--domain")
-        .arg(domain.name())
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .context("start the bridges")?;
+    let child = crate::bench_watchdog::spawn(
+        Command::new(std::env::current_exe()?)
+            .arg("launch")
+            .arg(&file)
+            .arg("--domain")
+            .arg(domain.name())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log),
+    )
+    .context("start the bridges")?;
     let _bridges = Bridges(child);
 
     let near_rt = runtime(&domain, "bench-bridge-source")?;

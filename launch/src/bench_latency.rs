@@ -52,6 +52,30 @@ pub struct LatencyArgs {
     pub json: bool,
 }
 
+impl LatencyArgs {
+    /// The latency bench of `bench all`: the defaults, `samples` of each series.
+    pub fn all(samples: usize) -> LatencyArgs {
+        LatencyArgs {
+            samples,
+            rate_hz: 2000.0,
+            particles: 100,
+            json: false,
+        }
+    }
+
+    /// Seconds the pipeline's stack needs at its rate: warm-up and samples.
+    fn pipeline_s(&self) -> f64 {
+        WARMUP_S + self.samples as f64 / self.rate_hz
+    }
+}
+
+/// The default overall timeout of the bench, s: the pipeline, the two relay
+/// chains and the sweep take about four times the pipeline's time; allow
+/// three times that, and start-up.
+pub fn timeout_s(args: &LatencyArgs) -> f64 {
+    120.0 + 12.0 * args.pipeline_s()
+}
+
 /// One stage of the pipeline, by the output the probe observes.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Hop {
@@ -133,6 +157,13 @@ const TRANSPORTS: usize = 5;
 /// Unmeasured warm-up before the probe counts (the filter converges, the track
 /// grows past the slot): seconds of the pipeline's run.
 const WARMUP_S: f64 = 4.0;
+/// The pipeline's stack ends after this many times the time it needs, with
+/// an error, if the probe has not had its samples by then.
+const PIPELINE_BOUND: f64 = 4.0;
+/// How often the probe logs its progress, ns.
+const PROGRESS_PERIOD_NS: u64 = 5_000_000_000;
+/// The Pioneer 3-AT of the pipeline's manifest.
+const P3AT_URDF: &str = include_str!("../../robots/p3at.urdf");
 
 pub fn run(args: &LatencyArgs) -> Result<LatencyBench> {
     if args.samples == 0 {
@@ -141,7 +172,7 @@ pub fn run(args: &LatencyArgs) -> Result<LatencyBench> {
     if !(args.rate_hz.is_finite() && args.rate_hz > 0.0 && args.rate_hz <= 20_000.0) {
         bail!("--rate-hz must be in (0, 20000], got {}", args.rate_hz);
     }
-    let progress = |what: &str| eprintln!("echelon bench latency: {what}");
+    let progress = |what: &str| crate::bench_watchdog::progress("latency", what);
     progress("floor (two-process wake-up)");
     let mut floor = crate::bench::floor_wakeup_ns(args.samples.div_ceil(2).min(20_000))?;
     progress("pipeline (real processes)");
@@ -230,11 +261,12 @@ fn chain_result(transport: Transport, mut times: ChainTimes) -> ChainResult {
 
 /// The pipeline's manifest: a leader and a follower, the follower's four
 /// algorithm processes with Table 5.1's parameters (but L), and the probe.
-fn pipeline_manifest(args: &LatencyArgs, output: &Path) -> String {
-    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../robots/p3at.urdf");
+fn pipeline_manifest(args: &LatencyArgs, output: &Path, urdf: &Path) -> String {
     format!(
         r#"name = "bench-latency"
 mode = "realtime"
+# A bound: a pipeline that stops answering ends here instead of hanging.
+duration_s = {duration}
 
 [robots.leader]
 urdf = {urdf:?}
@@ -275,6 +307,7 @@ ends_stack = true
 params = {{ samples = {samples}, rate_hz = {rate}, warmup_s = {warmup}, output = {output:?} }}
 "#,
         urdf = urdf.display().to_string(),
+        duration = PIPELINE_BOUND * args.pipeline_s() + 30.0,
         particles = args.particles,
         threshold = args.particles / 2,
         samples = args.samples,
@@ -291,8 +324,12 @@ fn pipeline(args: &LatencyArgs) -> Result<(ProbeResult, Vec<AllocationReport>)> 
     std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
     let result = (|| {
         let output = dir.join("probe.json");
+        // The robot description ships inside the binary, which runs wherever
+        // it is installed, away from the source tree.
+        let urdf = dir.join("p3at.urdf");
+        std::fs::write(&urdf, P3AT_URDF).with_context(|| format!("write {}", urdf.display()))?;
         let file = dir.join("pipeline.toml");
-        std::fs::write(&file, pipeline_manifest(args, &output))
+        std::fs::write(&file, pipeline_manifest(args, &output, &urdf))
             .with_context(|| format!("write {}", file.display()))?;
         let manifest = manifest::load(&file, &[], &registry::kind_specs())?;
         registry::check_stack(&manifest)?;
@@ -314,7 +351,10 @@ fn pipeline(args: &LatencyArgs) -> Result<(ProbeResult, Vec<AllocationReport>)> 
             env,
         )?;
         if !matches!(outcome, Outcome::Finished(_)) {
-            bail!("the pipeline stack ended before the probe had its samples: {outcome:?}");
+            bail!(
+                "the pipeline stack ended before the probe had its samples ({outcome:?}; \
+                 its last progress line above says how far it got)"
+            );
         }
         let probe: ProbeResult = serde_json::from_str(
             &std::fs::read_to_string(&output)
@@ -506,6 +546,8 @@ pub fn run_probe(
     let mut x_m = 0.0;
     let mut step: u64 = 0;
     let mut last_tick_ns: Option<u64> = None;
+    // A progress line every few seconds: a stalled pipeline shows where it stood.
+    let mut progress_due_ns = monotonic_ns() + PROGRESS_PERIOD_NS;
     rt.ready();
     tracing::info!(
         "latency probe: {} Hz, {} s warm-up, then {} samples",
@@ -529,6 +571,15 @@ pub fn run_probe(
                         .push(now.saturating_sub(last).abs_diff(period_ns));
                 }
                 last_tick_ns = Some(now);
+                if now >= progress_due_ns {
+                    progress_due_ns = now + PROGRESS_PERIOD_NS;
+                    tracing::info!(
+                        "latency probe: tick {step}, {} of {} samples measured, newest command for tick {}",
+                        probe.end_to_end.len(),
+                        probe.samples,
+                        probe.newest_command
+                    );
+                }
                 step += 1;
                 let t = monotonic_ns();
                 if step as usize == warmup_ticks + 1 {

@@ -72,16 +72,19 @@ pub fn run(file: &Path, runs: usize, json: bool) -> Result<()> {
             } {
                 let (times, seconds) = one_run(&file, recorded.then_some(recording.as_path()))?;
                 stack_seconds = seconds;
-                eprintln!(
-                    "echelon bench recorder: run {}/{runs} {}: {:.2} s wall, {:.2} s CPU",
-                    i + 1,
-                    if recorded {
-                        "with recorder   "
-                    } else {
-                        "without recorder"
-                    },
-                    times.wall_s,
-                    times.cpu_s
+                crate::bench_watchdog::progress(
+                    "recorder",
+                    &format!(
+                        "run {}/{runs} {}: {:.2} s wall, {:.2} s CPU",
+                        i + 1,
+                        if recorded {
+                            "with recorder   "
+                        } else {
+                            "without recorder"
+                        },
+                        times.wall_s,
+                        times.cpu_s
+                    ),
                 );
                 if recorded {
                     recording_bytes = std::fs::metadata(&recording).map(|m| m.len()).unwrap_or(0);

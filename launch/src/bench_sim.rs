@@ -35,12 +35,13 @@ pub struct LaserCost {
     pub per_scan_us: Percentiles,
 }
 
-fn repo_file(rel: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
-}
+/// The robot and the world of the bench, inside the binary: it runs wherever
+/// it is installed, away from the source tree.
+const P3AT_URDF: &str = include_str!("../../robots/p3at.urdf");
+const CH5_WORLD: &str = include_str!("../worlds/ch5.toml");
 
 fn robots(starts: &[(&str, Pose2, Option<&str>)]) -> Result<Vec<RobotSetup>> {
-    let model = sim::robot::load_robot(&repo_file("robots/p3at.urdf"))?;
+    let model = sim::robot::parse_robot(Path::new("p3at.urdf"), P3AT_URDF)?;
     Ok(starts
         .iter()
         .map(|(name, start, leader)| RobotSetup {
@@ -79,7 +80,8 @@ pub fn run(seconds: f64, json: bool) -> Result<()> {
 /// Runs the simulator alone for `seconds` of stack time, then the laser costs.
 pub fn measure(seconds: f64) -> Result<SimBench> {
     anyhow::ensure!(seconds > 0.0, "--seconds must be > 0");
-    let world = sim::world::load_world(&repo_file("launch/worlds/ch5.toml"))?;
+    crate::bench_watchdog::progress("sim", "the chapter 5 world, three robots");
+    let world = sim::world::parse_world(Path::new("ch5.toml"), CH5_WORLD)?;
     let team = robots(&[
         ("leader", Pose2::new(0.0, 0.0, 0.0), None),
         ("f1", Pose2::new(-1.5, 0.6, 0.0), Some("leader")),

@@ -175,12 +175,13 @@ impl Drop for Stages {
 }
 
 fn spawn_stage(args: &[String]) -> Result<Child> {
-    Command::new(std::env::current_exe()?)
-        .args(["bench", "stage"])
-        .args(args)
-        .stdin(Stdio::null())
-        .spawn()
-        .context("start a bench stage")
+    crate::bench_watchdog::spawn(
+        Command::new(std::env::current_exe()?)
+            .args(["bench", "stage"])
+            .args(args)
+            .stdin(Stdio::null()),
+    )
+    .context("start a bench stage")
 }
 
 fn stage_args(transport: &str, sizes: &[usize], index: usize, echo: bool) -> Vec<String> {

@@ -8,6 +8,7 @@ pub mod bench_latency;
 pub mod bench_recorder;
 pub mod bench_sim;
 pub mod bench_transport;
+pub mod bench_watchdog;
 pub mod chapter4;
 pub mod flexibility;
 pub mod introspect;

@@ -131,6 +131,31 @@ impl Domain {
     }
 }
 
+impl Domain {
+    /// [`Domain::remove_resources`], but only if no node of the domain is
+    /// alive (or being made: a node in an undefined state counts as alive).
+    /// Returns whether it removed them. The last process of a domain calls it
+    /// on its way out (a [`Runtime`](super::Runtime) dropping), so that a
+    /// process started by hand (`echelon node`, `replay`, `topics`) or the
+    /// children of a launcher that was killed leave nothing behind: iceoryx2
+    /// itself keeps a domain's management segment for ever.
+    pub fn remove_resources_if_unused(&self) -> Result<bool, RuntimeError> {
+        let config = self.iceoryx_config()?;
+        let mut in_use = false;
+        let _ = Node::<ipc::Service>::list(&config, |state| match state {
+            NodeState::Dead(_) => CallbackProgression::Continue,
+            _ => {
+                in_use = true;
+                CallbackProgression::Stop
+            }
+        });
+        if in_use {
+            return Ok(false);
+        }
+        self.remove_resources().map(|_| true)
+    }
+}
+
 /// Removes files (recursively below `dir`) whose name starts with `prefix`.
 fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
     let Ok(entries) = std::fs::read_dir(dir) else {
@@ -143,7 +168,14 @@ fn remove_prefixed(dir: &std::path::Path, prefix: &str) -> usize {
             continue;
         };
         if kind.is_dir() {
-            removed += remove_prefixed(&path, prefix);
+            let inside = remove_prefixed(&path, prefix);
+            // A directory of one of our nodes (named by its id, not our
+            // prefix) goes with its files; one that was empty, or still holds
+            // another domain's files, stays.
+            if inside > 0 {
+                let _ = std::fs::remove_dir(&path);
+            }
+            removed += inside;
         } else if entry.file_name().to_string_lossy().starts_with(prefix)
             && std::fs::remove_file(&path).is_ok()
         {

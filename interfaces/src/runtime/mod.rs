@@ -114,6 +114,23 @@ pub struct Runtime {
     clock: Clock,
     shutdown: Arc<AtomicBool>,
     signals: event_loop::SignalPipe,
+    /// Declared last, so that it drops after the node: see [`LastOneOut`].
+    _janitor: LastOneOut,
+}
+
+/// Removes the domain's shared memory and files when the last node of the
+/// domain leaves ([`Domain::remove_resources_if_unused`]); a launcher does it
+/// for its whole stack anyway, but a process started by hand has no launcher.
+struct LastOneOut(Domain);
+
+impl Drop for LastOneOut {
+    fn drop(&mut self) {
+        match self.0.remove_resources_if_unused() {
+            Ok(true) => tracing::debug!("last out of domain {}: removed its resources", self.0),
+            Ok(false) => {}
+            Err(e) => tracing::warn!("could not clean up domain {}: {e}", self.0),
+        }
+    }
 }
 
 impl Runtime {
@@ -155,6 +172,7 @@ impl Runtime {
         };
         Ok(Runtime {
             node,
+            _janitor: LastOneOut(config.domain.clone()),
             config,
             source,
             clock,
