@@ -14,7 +14,7 @@ const MANIFEST: &str = "launch/sim/flexible_distributed.toml";
 
 /// Two free loopback ports (the shipped manifest's fixed ones would collide
 /// between tests running at once).
-fn free_ports() -> (u16, u16) {
+pub(crate) fn free_ports() -> (u16, u16) {
     let a = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let b = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     (
@@ -25,7 +25,7 @@ fn free_ports() -> (u16, u16) {
 
 /// `--set`s that move the bridges' endpoints to `sim_port` (the simulator's
 /// bridge) and `leader_port` (the leader's bridge to its followers).
-fn endpoints(sim_port: u16, leader_port: u16) -> Vec<String> {
+pub(crate) fn endpoints(sim_port: u16, leader_port: u16) -> Vec<String> {
     let at = |port: u16| format!("[\"tcp/127.0.0.1:{port}\"]");
     let mut sets = vec![
         format!("process.sim-bridge.params.listen={}", at(sim_port)),
@@ -68,7 +68,7 @@ fn run_distributed(tag: &str, path: &Path, extra: &[String]) {
 }
 
 /// Every message of a recording, in file order: (topic, log time, bytes).
-fn messages(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
+pub(crate) fn messages(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
     let bytes = std::fs::read(path).unwrap();
     mcap::MessageStream::new(&bytes)
         .unwrap()
@@ -79,7 +79,7 @@ fn messages(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
         .collect()
 }
 
-fn scratch_dir(tag: &str) -> PathBuf {
+pub(crate) fn scratch_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("echelon-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir

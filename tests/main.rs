@@ -12,6 +12,7 @@ mod support;
 mod bench;
 mod bridge;
 mod distributed;
+mod faults;
 mod hokuyo;
 mod leader_follower;
 mod pioneer;

@@ -488,6 +488,35 @@ pub fn formation_samples(
     samples
 }
 
+/// Every follower's formation-error samples over the whole recording, by
+/// robot: (time s, error m, in free space), what [`analyse`] summarises. The
+/// leader's path behind each sample starts with the recording, so a stretch
+/// of the run (the recovery after a fault) is judged by its samples, not by
+/// a [`Recording::window`] whose path would start with the stretch.
+pub fn formation_series(rec: &Recording) -> BTreeMap<String, Vec<(f64, f64, bool)>> {
+    let Some(manifest) = rec.manifest.as_ref() else {
+        return BTreeMap::new();
+    };
+    let t0 = rec.truths.first().map_or(0, |t| t.header.stamp_ns);
+    let time = |stamp: u64| stamp.saturating_sub(t0) as f64 * 1e-9;
+    let scene = manifest
+        .world
+        .as_ref()
+        .and_then(|w| sim::world::load_world(w).ok())
+        .map(|world| sim::scene::Scene::new(&world));
+    let names: Vec<&String> = manifest.robots.keys().collect();
+    let targets = (&slots(manifest), &polar_targets(manifest));
+    leaders_of(Some(manifest))
+        .into_iter()
+        .filter_map(|(follower, leader)| {
+            let i = names.iter().position(|n| **n == follower)?;
+            let li = names.iter().position(|n| **n == leader)?;
+            let samples = error_samples(rec, scene.as_ref(), i, li, &follower, targets, &time)?;
+            Some((follower, samples))
+        })
+        .collect()
+}
+
 /// The follower → leader pairs of a manifest, by robot name.
 fn leaders_of(manifest: Option<&Manifest>) -> BTreeMap<String, String> {
     manifest
