@@ -15,7 +15,7 @@
 pub mod node;
 
 use interfaces::geometry::Pose2;
-use interfaces::msg::{Header, LeaderTrack};
+use interfaces::msg::{BaseState, Header, LeaderTrack, SourceName};
 use interfaces::robot_model::{DiffDrive, WheelSpeeds, diff_drive_step};
 use serde::{Deserialize, Serialize};
 
@@ -35,9 +35,11 @@ pub struct Params {
     /// newest instead of being appended, so a standing leader does not flood the
     /// window with duplicates (and the arc length with noise). 0 appends every one.
     pub min_spacing_m: f64,
-    /// The follower's motion is unknown when its `{r}/base` samples are further
-    /// apart than this, or the newest is older than this at an estimate's stamp;
-    /// the window is then cleared rather than re-expressed with a guess.
+    /// `{r}/base` samples further apart than this are a gap: its motion is the
+    /// base's odometry across it if one run of the base's publisher sent both,
+    /// else unknown (the window is cleared rather than re-expressed with a
+    /// guess). A newest sample older than this at an estimate's stamp is a
+    /// silent base: no track until it delivers again (see [`Odometry`]).
     pub max_odometry_gap_ms: u64,
 }
 
@@ -112,10 +114,17 @@ const PENDING: usize = 64;
 /// first, and keeps any newer ones for the next estimate (in real time a base sample
 /// of the next tick can arrive before this tick's estimate).
 ///
-/// The motion is *unknown* (`None`) when a gap between base samples exceeds the
-/// bound, when the first sample has no predecessor to give its interval, or when
-/// the newest sample is older than the bound at the requested stamp: a window
-/// re-expressed with a guess would be silently wrong, so the caller clears it.
+/// A gap between two samples longer than the bound (samples lost while this
+/// process or the base's was stalled, a driver reconnecting, a simulator that
+/// skipped steps) is bridged with the base's own integrated odometry,
+/// `odom_{j−1}⁻¹ ⊕ odom_j`, when both samples come from one run of one publisher
+/// (same source, sequence number increasing): that odometry is continuous
+/// across the gap, so the leader's path stays valid in the follower's frame.
+/// Otherwise the gap's motion is [`Motion::Unknown`] (so is the first sample's,
+/// which has no predecessor), and the caller clears the window rather than
+/// re-express it with a guess. While the newest sample is older than the bound
+/// at the requested stamp the motion up to it is [`Motion::Late`]: nothing is
+/// consumed, and the next call takes it whole once the base has delivered.
 ///
 /// Limit: a base slower than the estimates (a real Pioneer's 10 Hz SIP against a
 /// 30 Hz tick) has its motion applied when it arrives, up to one base period late.
@@ -124,7 +133,7 @@ const PENDING: usize = 64;
 pub struct Odometry {
     drive: DiffDrive,
     max_gap_ns: u64,
-    last_base_ns: Option<u64>,
+    last: Option<LastBase>,
     /// Increments not yet taken, in stamp order: (stamp, x̃_f or unknown).
     ring: [(u64, Option<Pose2>); PENDING],
     head: usize,
@@ -133,6 +142,40 @@ pub struct Odometry {
     folded: Option<Pose2>,
     /// Base samples ignored because their stamp did not increase.
     out_of_order: u64,
+    /// Gaps bridged with the base's odometry.
+    bridged: u64,
+}
+
+/// What [`Odometry`] keeps of the newest base sample.
+#[derive(Debug, Clone, Copy)]
+struct LastBase {
+    stamp_ns: u64,
+    seq: u64,
+    source: SourceName,
+    odom: Pose2,
+}
+
+/// The follower's motion since the last [`Odometry::take_until`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Motion {
+    /// Its body frame at the stamp, as a pose in its body frame at the last call.
+    Known(Pose2),
+    /// Not known: a gap the base's odometry does not bridge, or no sample
+    /// before the first. The window must be cleared.
+    Unknown,
+    /// The newest base sample is older than the gap bound at the stamp: the
+    /// base is late or silent. Nothing was taken; ask again when it delivers.
+    Late,
+}
+
+impl Motion {
+    /// The motion if known.
+    pub fn known(self) -> Option<Pose2> {
+        match self {
+            Motion::Known(m) => Some(m),
+            Motion::Unknown | Motion::Late => None,
+        }
+    }
 }
 
 impl Odometry {
@@ -140,37 +183,53 @@ impl Odometry {
         Self {
             drive,
             max_gap_ns,
-            last_base_ns: None,
+            last: None,
             ring: [(0, None); PENDING],
             head: 0,
             len: 0,
             folded: Some(Pose2::IDENTITY),
             out_of_order: 0,
+            bridged: 0,
         }
     }
 
     /// The stamp of the newest base sample received.
     pub fn newest_stamp(&self) -> Option<u64> {
-        self.last_base_ns
+        self.last.map(|l| l.stamp_ns)
     }
 
-    /// Adds one base sample: the wheel speeds measured over the step ending at
-    /// `stamp_ns`. Returns false (and ignores it) if its stamp is not newer than the
-    /// last one's.
-    pub fn push(&mut self, stamp_ns: u64, wheels: WheelSpeeds) -> bool {
-        let increment = match self.last_base_ns {
-            Some(last) if stamp_ns <= last => {
+    /// Adds one `{r}/base` sample: the wheel speeds measured over the step ending
+    /// at its stamp, and the base's odometry there. Returns false (and ignores
+    /// it) if its stamp is not newer than the last one's.
+    pub fn push(&mut self, base: &BaseState) -> bool {
+        let stamp_ns = base.header.stamp_ns;
+        let increment = match self.last {
+            Some(last) if stamp_ns <= last.stamp_ns => {
                 self.out_of_order += 1;
                 return false;
             }
-            Some(last) if stamp_ns - last <= self.max_gap_ns => {
-                let ts_s = (stamp_ns - last) as f64 * 1e-9;
-                Some(follower_motion(&self.drive, wheels, ts_s)).filter(Pose2::is_finite)
+            Some(last) if stamp_ns - last.stamp_ns <= self.max_gap_ns => {
+                let ts_s = (stamp_ns - last.stamp_ns) as f64 * 1e-9;
+                Some(follower_motion(&self.drive, base.wheel_speeds, ts_s)).filter(Pose2::is_finite)
             }
-            // The first sample, or one after a gap: over what interval did it act?
+            // A gap: bridged by the base's own odometry if it is the same run.
+            Some(last) if last.source == base.header.source && base.header.seq > last.seq => {
+                let across = last.odom.between(&base.odom);
+                if across.is_finite() {
+                    self.bridged += 1;
+                }
+                Some(across).filter(Pose2::is_finite)
+            }
+            // The first sample, or one of another run after a gap: over what
+            // interval did it act, from where?
             _ => None,
         };
-        self.last_base_ns = Some(stamp_ns);
+        self.last = Some(LastBase {
+            stamp_ns,
+            seq: base.header.seq,
+            source: base.header.source,
+            odom: base.odom,
+        });
         if self.len == PENDING {
             let (_, oldest) = self.ring[self.head];
             self.folded = compose_known(self.folded, oldest);
@@ -183,9 +242,16 @@ impl Odometry {
     }
 
     /// The follower's motion since the previous call, up to `stamp_ns`: the pose of
-    /// its body frame at `stamp_ns` in its body frame at the previous call, or `None`
-    /// if it is unknown. Consumes the increments stamped ≤ `stamp_ns`.
-    pub fn take_until(&mut self, stamp_ns: u64) -> Option<Pose2> {
+    /// its body frame at `stamp_ns` in its body frame at the previous call.
+    /// Consumes the increments stamped ≤ `stamp_ns`, unless the motion is
+    /// [`Motion::Late`].
+    pub fn take_until(&mut self, stamp_ns: u64) -> Motion {
+        let covered = self
+            .last
+            .is_some_and(|last| stamp_ns.saturating_sub(last.stamp_ns) <= self.max_gap_ns);
+        if !covered {
+            return Motion::Late;
+        }
         let mut motion = self.folded;
         self.folded = Some(Pose2::IDENTITY);
         while self.len > 0 {
@@ -197,20 +263,22 @@ impl Odometry {
             self.head = (self.head + 1) % PENDING;
             self.len -= 1;
         }
-        let covered = self
-            .last_base_ns
-            .is_some_and(|last| stamp_ns.saturating_sub(last) <= self.max_gap_ns);
-        motion.filter(|_| covered)
+        motion.map_or(Motion::Unknown, Motion::Known)
     }
 
     /// Stamp of the newest base sample seen.
     pub fn last_base_ns(&self) -> Option<u64> {
-        self.last_base_ns
+        self.newest_stamp()
     }
 
     /// Base samples ignored so far because their stamp did not increase.
     pub fn out_of_order(&self) -> u64 {
         self.out_of_order
+    }
+
+    /// Gaps between base samples bridged so far with the base's odometry.
+    pub fn bridged(&self) -> u64 {
+        self.bridged
     }
 }
 
@@ -425,6 +493,22 @@ mod tests {
         assert!(close(a, b, tol), "{what}: {a:?} != {b:?} (tol {tol})");
     }
 
+    /// A `{r}/base` sample of the publisher "sim", its `seq`-th, with the
+    /// odometry `odom` at `stamp`.
+    fn base_at(stamp: u64, seq: u64, u: WheelSpeeds, odom: Pose2) -> BaseState {
+        let header = Header {
+            stamp_ns: stamp,
+            seq,
+            source: SourceName::new("sim").unwrap(),
+        };
+        BaseState::new(header, u, odom, BodyVelocity::default())
+    }
+
+    /// A `{r}/base` sample whose odometry is not used (no gap follows it).
+    fn base(stamp: u64, u: WheelSpeeds) -> BaseState {
+        base_at(stamp, stamp / 1000, u, Pose2::IDENTITY)
+    }
+
     fn wheels(v: f64, omega: f64) -> WheelSpeeds {
         drive().wheels_from_body(BodyVelocity {
             v_mps: v,
@@ -522,12 +606,12 @@ mod tests {
         let mut max_len = 0;
         for k in 0..steps {
             let t = k as u64 * TS_NS;
-            assert!(odometry.push(t, truth.follower_wheels[k]));
+            assert!(odometry.push(&base(t, truth.follower_wheels[k])));
             let motion = odometry.take_until(t);
             // The first base sample has no interval: motion unknown, window empty anyway.
-            assert_eq!(motion.is_none(), k == 0, "step {k}");
+            assert_eq!(motion == Motion::Unknown, k == 0, "step {k}");
             let estimate = truth.follower[k].between(&truth.leader[k]);
-            let out = w.step(t, motion.as_ref(), valid(k).then_some(&estimate));
+            let out = w.step(t, motion.known().as_ref(), valid(k).then_some(&estimate));
             assert!(!out.cleared);
             assert!(w.len() <= window);
             max_len = max_len.max(w.len());
@@ -698,59 +782,101 @@ mod tests {
             wheels(0.4, 0.0),
         ];
         for (k, w) in u.iter().enumerate() {
-            o.push(k as u64 * TS_NS, *w);
+            o.push(&base(k as u64 * TS_NS, *w));
         }
-        assert_eq!(o.take_until(0), None, "the first sample has no interval");
+        assert_eq!(
+            o.take_until(0),
+            Motion::Unknown,
+            "the first sample has no interval"
+        );
         // Up to step 2: increments 1 and 2 composed in order; step 3 stays pending.
-        let m = o.take_until(2 * TS_NS).unwrap();
+        let m = o.take_until(2 * TS_NS).known().unwrap();
         let want = follower_motion(&d, u[1], ts).compose(&follower_motion(&d, u[2], ts));
         assert_close(&m, &want, 1e-15, "composed");
-        let m = o.take_until(3 * TS_NS).unwrap();
+        let m = o.take_until(3 * TS_NS).known().unwrap();
         assert_close(&m, &follower_motion(&d, u[3], ts), 1e-15, "kept for later");
         // Nothing new, still covered: no motion.
-        assert_eq!(o.take_until(3 * TS_NS + 1000), Some(Pose2::IDENTITY));
+        assert_eq!(
+            o.take_until(3 * TS_NS + 1000),
+            Motion::Known(Pose2::IDENTITY)
+        );
         // Out-of-order samples are ignored.
-        assert!(!o.push(3 * TS_NS, u[1]));
+        assert!(!o.push(&base(3 * TS_NS, u[1])));
         assert_eq!(o.out_of_order(), 1);
         assert_eq!(o.last_base_ns(), Some(3 * TS_NS));
     }
 
     #[test]
-    fn odometry_reports_gaps_and_silence_as_unknown() {
+    fn odometry_waits_through_silence_and_clears_over_a_gap_of_another_run() {
         let mut o = Odometry::new(drive(), 100_000_000);
-        o.push(0, wheels(0.1, 0.0));
-        o.push(50_000_000, wheels(0.1, 0.0));
-        assert!(
-            o.take_until(50_000_000).is_none(),
+        o.push(&base(0, wheels(0.1, 0.0)));
+        o.push(&base(50_000_000, wheels(0.1, 0.0)));
+        assert_eq!(
+            o.take_until(50_000_000),
+            Motion::Unknown,
             "the first sample is in there"
         );
-        o.push(100_000_000, wheels(0.1, 0.0));
-        assert!(o.take_until(100_000_000).is_some());
-        // The base goes silent: at 250 ms the newest sample is 150 ms old.
-        assert!(o.take_until(200_000_000).is_some());
-        assert!(o.take_until(250_000_000).is_none());
-        // It comes back after the gap: that sample's interval is unknown.
-        o.push(300_000_000, wheels(0.1, 0.0));
-        assert!(o.take_until(300_000_000).is_none());
-        o.push(333_000_000, wheels(0.1, 0.0));
-        assert!(o.take_until(333_000_000).is_some());
+        o.push(&base(100_000_000, wheels(0.1, 0.0)));
+        assert!(o.take_until(100_000_000).known().is_some());
+        // The base goes silent: at 250 ms the newest sample is 150 ms old. The
+        // motion is late, not unknown, and nothing is lost by asking.
+        assert!(o.take_until(200_000_000).known().is_some());
+        assert_eq!(o.take_until(250_000_000), Motion::Late);
+        // A restarted publisher (its sequence starts again) after the gap: over
+        // what interval did its first sample act, from which origin?
+        let restarted = base_at(300_000_000, 0, wheels(0.1, 0.0), Pose2::new(5.0, 0.0, 0.0));
+        o.push(&restarted);
+        assert_eq!(o.take_until(300_000_000), Motion::Unknown);
+        o.push(&base_at(333_000_000, 1, wheels(0.1, 0.0), Pose2::IDENTITY));
+        assert!(o.take_until(333_000_000).known().is_some());
+        assert_eq!(o.bridged(), 0);
+    }
+
+    /// Issue 18: a stall (of this process, of the base's, of a simulator that
+    /// skips steps) loses base samples; their motion is the base's odometry
+    /// across the gap, and the window stays exact.
+    #[test]
+    fn a_gap_in_the_base_is_bridged_by_its_odometry_and_the_track_stays_exact() {
+        let steps = 300;
+        let truth = simulate(steps);
+        // The base's odometry: the follower's true path in the frame it started in.
+        let odom = |k: usize| truth.follower[0].between(&truth.follower[k]);
+        let lost = 90..150; // 2 s of samples (and estimates) lost
+        let mut odometry = Odometry::new(drive(), 200_000_000);
+        let mut w = TrackWindow::new(LeaderTrack::MAX_POSES, 0.0).unwrap();
+        for k in (0..steps).filter(|k| !lost.contains(k)) {
+            let t = k as u64 * TS_NS;
+            assert!(odometry.push(&base_at(t, k as u64, truth.follower_wheels[k], odom(k))));
+            let motion = odometry.take_until(t);
+            assert_eq!(motion == Motion::Unknown, k == 0, "step {k}");
+            let estimate = truth.follower[k].between(&truth.leader[k]);
+            assert!(!w.step(t, motion.known().as_ref(), Some(&estimate)).cleared);
+            let fk = &truth.follower[k];
+            for (&stamp, pose) in w.stamps_ns().iter().zip(w.poses()) {
+                let j = (stamp / TS_NS) as usize;
+                let want = fk.between(&truth.leader[j]);
+                assert_close(pose, &want, 1e-9, &format!("step {k}, pose of step {j}"));
+            }
+        }
+        assert_eq!(odometry.bridged(), 1);
+        assert_eq!(w.len(), steps - lost.len());
     }
 
     #[test]
     fn odometry_folds_a_long_backlog_without_losing_motion() {
         let d = drive();
         let mut o = Odometry::new(d, 200_000_000);
-        o.push(0, WheelSpeeds::default());
+        o.push(&base(0, WheelSpeeds::default()));
         o.take_until(0);
         let ts = TS_NS as f64 * 1e-9;
         let mut want = Pose2::IDENTITY;
         let n = 3 * PENDING + 5;
         for k in 1..=n {
             let u = wheels(0.3, 0.4 * (k as f64 * 0.1).sin());
-            o.push(k as u64 * TS_NS, u);
+            o.push(&base(k as u64 * TS_NS, u));
             want = want.compose(&follower_motion(&d, u, ts));
         }
-        let got = o.take_until(n as u64 * TS_NS).unwrap();
+        let got = o.take_until(n as u64 * TS_NS).known().unwrap();
         assert_close(&got, &want, 1e-12, "folded");
     }
 

@@ -6,14 +6,22 @@
 //! follower's motion up to t_k, steps the window, and the track goes out stamped
 //! t_k. In lockstep the base of t_k was published before the tick, so it is
 //! already queued when the estimate of t_k arrives.
+//!
+//! Stalls: base samples lost while this process (or the base's publisher) did
+//! not run are bridged by the base's odometry, so the track survives them
+//! (see [`Odometry`]). While the base is silent at an estimate's stamp, the
+//! follower's motion up to it is not known yet: the window is kept as it is,
+//! that estimate is dropped, and an empty track goes out (no track is usable
+//! now, so the reference says so and the controller stops); once the base
+//! delivers again, the kept window is re-expressed across the gap.
 
-use interfaces::msg::LeaderTrack;
+use interfaces::msg::{Header, LeaderTrack};
 use interfaces::runtime::{
     Flow, LoopError, LoopExit, LoopSpec, Placement, Runtime, RuntimeError, Wake,
 };
 use interfaces::topic::names;
 
-use crate::{Odometry, Params, ParamsError, TrackWindow, WindowError};
+use crate::{Motion, Odometry, Params, ParamsError, TrackWindow, WindowError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReconstructorError {
@@ -23,6 +31,16 @@ pub enum ReconstructorError {
     Window(#[from] WindowError),
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+}
+
+/// What the last estimate knew of the follower's motion, to log transitions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BaseKnown {
+    Yes,
+    /// The base was silent.
+    Late,
+    /// The track was cleared over a gap that could not be bridged.
+    Unknown,
 }
 
 /// The trigger's index in the loop spec (the base is input 1).
@@ -45,7 +63,7 @@ pub fn run(
     let mut odometry = Odometry::new(placement.robot.drive, params.max_odometry_gap_ns());
     let mut message = Box::new(LeaderTrack::empty());
     let mut last_stamp: Option<u64> = None;
-    let mut motion_known = true;
+    let mut base_state = BaseKnown::Yes;
     let mut skipped_stamps: u64 = 0;
 
     rt.ready();
@@ -62,7 +80,7 @@ pub fn run(
     let exit = rt
         .run_loop(spec, |wake| {
             base.for_each(|b| {
-                odometry.push(b.header.stamp_ns, b.wheel_speeds);
+                odometry.push(b);
             })?;
             if wake != Wake::Input(ESTIMATE) {
                 return Ok(Flow::Continue);
@@ -75,7 +93,7 @@ pub fn run(
                     // tick): wait for it by stamp, so the track never depends
                     // on scheduling.
                     if let Err(e) = base.drain_until_stamp(stamp, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |b| {
-                        odometry.push(b.header.stamp_ns, b.wheel_speeds);
+                        odometry.push(b);
                     }) {
                         failure = Some(e);
                     }
@@ -91,24 +109,48 @@ pub fn run(
                     return;
                 }
                 last_stamp = Some(stamp);
+                let bridged = odometry.bridged();
                 let motion = odometry.take_until(stamp);
-                let pose = estimate.is_valid().then_some(&estimate.pose);
-                let outcome = window.step(stamp, motion.as_ref(), pose);
                 // Logged on transitions only (a silent base would otherwise warn
                 // every tick); the start, with nothing to clear, is no transition.
-                match (motion.is_some(), motion_known) {
-                    (false, true) if outcome.cleared => {
-                        motion_known = false;
+                match (motion, base_state) {
+                    (Motion::Late, BaseKnown::Yes) => {
                         tracing::warn!(
-                            "{robot}/base: the follower's motion up to t = {stamp} ns is unknown (gap or silence > {} ms): leader track cleared",
+                            "{robot}/base is silent at t = {stamp} ns (nothing for {} ms): no track until it delivers; the leader track is kept",
                             params.max_odometry_gap_ms
                         );
                     }
-                    (true, false) => {
-                        motion_known = true;
+                    (Motion::Known(_), BaseKnown::Late | BaseKnown::Unknown) => {
                         tracing::info!("{robot}/base is back: the leader track is re-expressed again");
                     }
                     _ => {}
+                }
+                if odometry.bridged() > bridged {
+                    tracing::info!(
+                        "{robot}/base: a gap of more than {} ms bridged with its odometry: the leader track is kept",
+                        params.max_odometry_gap_ms
+                    );
+                }
+                base_state = match motion {
+                    Motion::Known(_) => BaseKnown::Yes,
+                    Motion::Late => BaseKnown::Late,
+                    Motion::Unknown => base_state,
+                };
+                if motion == Motion::Late {
+                    message.clear();
+                    message.header = Header::new(stamp);
+                    if let Err(e) = output.publish(&message) {
+                        failure = Some(e);
+                    }
+                    return;
+                }
+                let pose = estimate.is_valid().then_some(&estimate.pose);
+                let outcome = window.step(stamp, motion.known().as_ref(), pose);
+                if motion == Motion::Unknown && outcome.cleared {
+                    base_state = BaseKnown::Unknown;
+                    tracing::warn!(
+                        "{robot}/base: the follower's motion up to t = {stamp} ns is unknown (a gap its odometry does not bridge): leader track cleared"
+                    );
                 }
                 window.fill_message(stamp, &mut message);
                 if let Err(e) = output.publish(&message) {
