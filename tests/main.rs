@@ -19,6 +19,7 @@ mod record;
 mod scenario;
 mod sim;
 mod spine;
+mod stall;
 mod virtual_structure;
 mod zed;
 

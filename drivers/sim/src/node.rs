@@ -4,21 +4,27 @@
 //! Lockstep, per step k: publish the sensor data of step k (scan, leader
 //! detection, base state, localisation of every robot), the ground truth, then
 //! the tick of step k; wait until every controlled robot's command stamped with
-//! step k's time has arrived, or the command deadline (wall clock) passes — then
-//! the missing robots are stopped for that step and the miss is logged; apply,
-//! and go on. The run never hangs on a dead controller, and with every command
-//! on time the same seed gives the same bytes.
+//! step k's time has arrived, or the command deadline passes — then the missing
+//! robots are stopped for that step and the miss is logged; apply, and go on.
+//! The run never hangs on a dead controller, and with every command on time the
+//! same seed gives the same bytes. The deadline counts only the time the
+//! simulator itself ran ([`AwakeTimer`]): a simulator that was stopped (SIGSTOP)
+//! or frozen mid-wait blames no controller, and its recording does not change.
 //!
 //! Real time: step on the wall clock with the newest command of each robot; a
-//! command older than the deadline is stale and the robot stops.
+//! command older than the deadline is stale and the robot stops. The step's
+//! stamp stays on the wall clock: steps the simulator did not run in time (it
+//! was stopped or starved) are skipped, with the robots standing still, and
+//! logged, rather than run late with every stamp behind the other processes'
+//! clocks (which then judge every input stale).
 
 use std::time::{Duration, Instant};
 
 use interfaces::msg::{BaseCommand, GroundTruth, LaserScan};
 use interfaces::robot_model::BodyVelocity;
 use interfaces::runtime::{
-    Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, Runtime, RuntimeError, Subscription,
-    Wake, monotonic_ns,
+    AwakeTimer, Flow, LoopError, LoopExit, LoopSpec, Mode, Publication, Runtime, RuntimeError,
+    Subscription, Wake, monotonic_ns,
 };
 use interfaces::topic::names;
 
@@ -119,22 +125,36 @@ pub fn run(
             publish_step(&mut sim, &mut robots)?;
             let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
             let mut received = vec![false; robots.len()];
-            let mut waiting_since = Instant::now();
+            // The deadline counts the time the simulator ran (AwakeTimer): a
+            // simulator that was stopped blames no controller for it.
+            let mut waiting = AwakeTimer::start();
             let mut recorded: Option<u64> = None;
             let mut held = RecorderHold::default();
             let exit = rt.run_loop(spec.interval(DEADLINE_CHECK), |wake| {
+                let now = sim.time_ns();
                 if let Wake::Input(i) = wake {
-                    let now = sim.time_ns();
-                    cmds[i].for_each(|cmd| {
-                        if cmd.header.stamp_ns == now {
-                            commands[i] = Some(cmd.velocity());
-                            received[i] = true;
-                        }
-                    })?;
+                    take_command(&cmds[i], now, &mut commands[i], &mut received[i])?;
                 }
-                let all = robots.iter().zip(&received).all(|(r, got)| !r.controlled || *got);
-                if !all && waiting_since.elapsed() < deadline {
-                    return Ok(Flow::Continue);
+                let all = |received: &[bool]| {
+                    robots.iter().zip(received).all(|(r, got)| !r.controlled || *got)
+                };
+                if !all(&received) {
+                    if waiting.elapsed() < deadline {
+                        return Ok(Flow::Continue);
+                    }
+                    // Before blaming anyone: a command may have arrived whose
+                    // wake this loop has not handled yet.
+                    for i in 0..cmds.len() {
+                        take_command(&cmds[i], now, &mut commands[i], &mut received[i])?;
+                    }
+                }
+                if !waiting.stalled().is_zero() {
+                    tracing::info!(
+                        "step {} (t = {:.3} s): the simulator did not run for {:.3} s while it waited for the commands; not counted against the deadline",
+                        sim.step(),
+                        sim.elapsed_s(),
+                        waiting.stalled().as_secs_f64()
+                    );
                 }
                 for (i, ports) in robots.iter().enumerate() {
                     if ports.controlled && !received[i] {
@@ -155,7 +175,7 @@ pub fn run(
                 received.iter_mut().for_each(|r| *r = false);
                 held.add(wait_for_recorder(&sim, &progress, &mut recorded, deadline)?);
                 publish_step(&mut sim, &mut robots)?;
-                waiting_since = Instant::now();
+                waiting = AwakeTimer::start();
                 Ok::<_, RuntimeError>(Flow::Continue)
             });
             if held.steps > 0 {
@@ -175,7 +195,8 @@ pub fn run(
             let mut commands: Vec<Option<BodyVelocity>> = vec![None; robots.len()];
             let period = Duration::from_nanos(sim.step_ns());
             let deadline_ns = deadline.as_nanos() as u64;
-            rt.run_loop(spec.interval(period), |wake| match wake {
+            let mut skipped = Skipped::default();
+            let exit = rt.run_loop(spec.interval(period), |wake| match wake {
                 Wake::Input(i) => {
                     if let Some(cmd) = cmds[i].latest()? {
                         latest[i] = Some(cmd);
@@ -184,6 +205,19 @@ pub fn run(
                 }
                 Wake::Interval => {
                     let now = monotonic_ns();
+                    // The clock stays on the wall clock: steps the simulator
+                    // did not run in time (it was stopped, or starved) are
+                    // skipped, not replayed late.
+                    let behind = sim.steps_behind(now);
+                    if behind > 0 {
+                        tracing::warn!(
+                            "t = {:.3} s: {behind} step(s) ({:.3} s) behind the wall clock (the simulator did not run): skipped them, the robots stood still",
+                            sim.elapsed_s(),
+                            (behind * sim.step_ns()) as f64 * 1e-9
+                        );
+                        sim.skip(behind);
+                        skipped.add(behind);
+                    }
                     for (command, latest) in commands.iter_mut().zip(&latest) {
                         *command = latest
                             .filter(|c| now.saturating_sub(c.header.stamp_ns) <= deadline_ns)
@@ -197,7 +231,15 @@ pub fn run(
                     Ok(Flow::Continue)
                 }
                 Wake::DeadlineMissed(_) => Ok(Flow::Continue),
-            })
+            });
+            if skipped.steps > 0 {
+                tracing::info!(
+                    "skipped {} steps in {} stall(s): the simulator did not run for them",
+                    skipped.steps,
+                    skipped.stalls
+                );
+            }
+            exit
         }
     };
     let exit = exit.map_err(|e| match e {
@@ -205,6 +247,38 @@ pub fn run(
     })?;
     tracing::info!("simulated {:.2} s in {} steps", sim.elapsed_s(), sim.step());
     Ok(exit)
+}
+
+/// Real time: the steps skipped because the simulator did not run in time,
+/// reported when the run ends.
+#[derive(Debug, Default)]
+struct Skipped {
+    steps: u64,
+    stalls: u64,
+}
+
+impl Skipped {
+    fn add(&mut self, steps: u64) {
+        self.steps += steps;
+        self.stalls += 1;
+    }
+}
+
+/// Lockstep: takes robot `i`'s command of the step stamped `now_ns`, if it
+/// has arrived (older ones, answers to earlier steps, are dropped).
+fn take_command(
+    cmds: &Subscription<BaseCommand>,
+    now_ns: u64,
+    command: &mut Option<BodyVelocity>,
+    received: &mut bool,
+) -> Result<(), RuntimeError> {
+    cmds.for_each(|cmd| {
+        if cmd.header.stamp_ns == now_ns {
+            *command = Some(cmd.velocity());
+            *received = true;
+        }
+    })?;
+    Ok(())
 }
 
 /// How often and how long lockstep steps waited for the recorder: what
@@ -238,6 +312,8 @@ fn wait_for_recorder(
     let window = sim.params().recorder_window_steps;
     let needed = sim.step().saturating_sub(window);
     let start = Instant::now();
+    // The bound counts the time the simulator ran, as the command deadline.
+    let mut awake = AwakeTimer::start();
     let mut waited = false;
     loop {
         progress.for_each(|tick| {
@@ -254,7 +330,7 @@ fn wait_for_recorder(
             });
         }
         waited = true;
-        if start.elapsed() >= deadline {
+        if awake.elapsed() >= deadline {
             tracing::warn!(
                 "step {}: the recorder is more than {window} steps behind (at {:?}); going on",
                 sim.step(),

@@ -239,6 +239,29 @@ impl Simulation {
         self.step_ns
     }
 
+    /// Real time: how many whole steps the wall clock `now_ns` is past the
+    /// next one (0 while the simulator keeps up): the steps it did not run.
+    pub fn steps_behind(&self, now_ns: u64) -> u64 {
+        let due = now_ns.saturating_sub(self.epoch_ns) / self.step_ns.max(1);
+        due.saturating_sub(self.step + 1)
+    }
+
+    /// Real time: moves the clock `steps` steps on without simulating them,
+    /// after the simulator did not run (stopped, starved), so that its
+    /// stamps stay on the wall clock rather than behind it by the stall. The
+    /// world is the simulator: it stood still meanwhile, so no robot moved,
+    /// and the encoders measured nothing over the gap.
+    pub fn skip(&mut self, steps: u64) {
+        if steps == 0 {
+            return;
+        }
+        for robot in &mut self.robots {
+            robot.velocity = BodyVelocity::default();
+            robot.measured = WheelSpeeds::default();
+        }
+        self.step += steps;
+    }
+
     fn time_s(&self) -> f64 {
         self.elapsed_s()
     }
@@ -857,6 +880,51 @@ mod tests {
         assert!(
             front < 0.95 && front > 0.95 - 0.5 * 0.0333 - 1e-9,
             "front at {front}"
+        );
+    }
+
+    #[test]
+    fn skipped_steps_move_the_clock_on_wall_time_and_nothing_else() {
+        let w = world("");
+        let mut sim = Simulation::new(
+            &w,
+            vec![setup("r0", Pose2::default(), None)],
+            SimParams::default(),
+            1,
+        )
+        .unwrap();
+        let epoch = 5_000_000_000;
+        sim.set_epoch_ns(epoch);
+        let step = sim.step_ns();
+        let forward = [Some(BodyVelocity {
+            v_mps: 0.5,
+            omega_radps: 0.0,
+        })];
+        for _ in 0..3 {
+            sim.advance(&forward);
+        }
+        // On time: the next step is due now, nothing missed.
+        assert_eq!(sim.steps_behind(epoch + 4 * step), 0);
+        assert_eq!(sim.steps_behind(epoch + 4 * step + step - 1), 0);
+        // Stopped for 2 s: the wall clock is 60 steps past the next one.
+        let now = epoch + 4 * step + 60 * step + step / 2;
+        let behind = sim.steps_behind(now);
+        assert_eq!(behind, 60);
+        let (truth, odom) = (sim.truth(0), sim.base_state(0).odom);
+        sim.skip(behind);
+        assert_eq!(sim.step(), 63);
+        assert_eq!(sim.truth(0), truth, "a skipped step moved the robot");
+        let base = sim.base_state(0);
+        assert_eq!(base.odom, odom, "a skipped step moved the odometry");
+        assert_eq!(base.wheel_speeds, WheelSpeeds::default());
+        // The next step is stamped on the wall clock, within one step of it.
+        sim.advance(&forward);
+        assert_eq!(sim.steps_behind(now), 0);
+        assert!(sim.time_ns() <= now && now - sim.time_ns() < step);
+        assert_ne!(
+            sim.truth(0),
+            truth,
+            "the robot did not move on after the skip"
         );
     }
 }

@@ -12,6 +12,7 @@
 //! `tests/` counts allocations to keep it that way).
 
 pub mod alloc;
+mod awake;
 mod clock;
 mod domain;
 mod event_loop;
@@ -28,6 +29,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 
+pub use awake::{AwakeTimer, STALL_SLICE};
 pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};

@@ -16,6 +16,7 @@ use crate::msg::{Message, RawMessage, SourceName};
 use crate::topic::TopicName;
 
 use super::RuntimeError;
+use super::awake::AwakeTimer;
 
 /// How long a lockstep stage waits, in [`Subscription::drain_until_stamp`], for
 /// an input of its tick that has not been delivered yet. In a healthy stack it
@@ -302,14 +303,16 @@ impl<T: Message + Debug> Subscription<T> {
     /// For lockstep stages reading a secondary input "of the same tick": the
     /// simulator publishes it before the tick, yet its delivery to this
     /// process can trail the trigger by a moment; waiting for it by stamp
-    /// keeps the output independent of scheduling. Allocation-free.
+    /// keeps the output independent of scheduling. The timeout counts only
+    /// the time this process ran ([`AwakeTimer`]): a stage stopped in the
+    /// wait does not give up on an input for it. Allocation-free.
     pub fn drain_until_stamp(
         &self,
         stamp_ns: u64,
         timeout: std::time::Duration,
         mut f: impl FnMut(&T),
     ) -> Result<bool, RuntimeError> {
-        let start = std::time::Instant::now();
+        let mut waited = AwakeTimer::start();
         let mut newest = None::<u64>;
         loop {
             self.for_each(|m| {
@@ -320,7 +323,7 @@ impl<T: Message + Debug> Subscription<T> {
             if newest.is_some_and(|n| n >= stamp_ns) {
                 return Ok(true);
             }
-            let left = timeout.saturating_sub(start.elapsed());
+            let left = timeout.saturating_sub(waited.elapsed());
             if left.is_zero() {
                 return Ok(false);
             }
