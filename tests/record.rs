@@ -1,8 +1,8 @@
 //! Recording as its users meet it: `echelon launch --record`, the MCAP file read
 //! back with the standard readers (the Rust `mcap` crate and, when installed,
-//! Python's `mcap`), a recorder killed mid-run, `echelon report` on good, cut
-//! and bad files, and the Foxglove layout checked against what the recorder
-//! writes.
+//! Python's `mcap`), a recorder killed mid-run and one restarted, `echelon
+//! report` and `replay` on good, cut, reordered, extended and bad files, and the
+//! Foxglove layout checked against what the recorder writes.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::Cursor;
@@ -43,13 +43,15 @@ fn scratch(tag: &str) -> PathBuf {
 /// 2 m behind it (no pipeline: an uncontrolled robot whose sensors still run, so
 /// that its camera's detections are recorded).
 fn lockstep_manifest(name: &str, duration_s: f64, seed: u64) -> PathBuf {
+    support::write_manifest(name, &lockstep_manifest_text(name, duration_s, seed))
+}
+
+fn lockstep_manifest_text(name: &str, duration_s: f64, seed: u64) -> String {
     let repo = support::repo();
     let urdf = repo.join("robots/p3at.urdf");
     let world = repo.join("launch/worlds/ch5.toml");
-    support::write_manifest(
-        name,
-        &format!(
-            r#"name = "{name}"
+    format!(
+        r#"name = "{name}"
 mode = "lockstep"
 seed = {seed}
 duration_s = {duration_s:?}
@@ -78,9 +80,8 @@ strategy = "path"
 waypoints = [[0.0, 0.0], [20.0, 0.0], [20.0, 24.0], [0.0, 24.0]]
 cruise_speed_mps = 0.4
 "#,
-            world = world.display(),
-            urdf = urdf.display(),
-        ),
+        world = world.display(),
+        urdf = urdf.display(),
     )
 }
 
@@ -665,6 +666,54 @@ fn python_mcap_reads_the_recording_as_the_rust_reader_does() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Follows `sim/clock` until the run reaches `stamp_ns` of stack time; returns
+/// the newest stamp seen.
+fn run_until(
+    stack: &mut LaunchedStack,
+    clock: &interfaces::runtime::Subscription<Tick>,
+    stamp_ns: u64,
+) -> u64 {
+    let mut newest = 0;
+    let ran = wait_until(TIMEOUT, || {
+        let _ = clock.wait_for_wakeup(Duration::from_millis(20));
+        if let Some(tick) = clock.latest().unwrap() {
+            newest = newest.max(tick.header.stamp_ns);
+        }
+        newest >= stamp_ns || stack.child.try_wait().unwrap().is_some()
+    });
+    assert!(
+        ran && newest >= stamp_ns,
+        "the run did not reach {:.1} s: {:#?}",
+        stamp_ns as f64 * 1e-9,
+        stack.drain_log()
+    );
+    newest
+}
+
+/// The pids of the recorder's `recorder ready (pid N)` lines so far, in order.
+fn recorder_pids(stack: &mut LaunchedStack) -> Vec<i32> {
+    stack
+        .drain_log()
+        .iter()
+        .filter_map(|line| {
+            let (_, rest) = line.split_once("recorder ready (pid ")?;
+            rest.split(')').next()?.parse().ok()
+        })
+        .collect()
+}
+
+/// SIGKILLs the recorder that is up and waits until it is gone.
+fn kill_recorder(stack: &mut LaunchedStack) {
+    let pid = *recorder_pids(stack)
+        .last()
+        .unwrap_or_else(|| panic!("no `recorder ready (pid N)` line: {:#?}", stack.log));
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    assert!(
+        wait_until(TIMEOUT, || !pid_alive(pid as u32)),
+        "the recorder survived SIGKILL"
+    );
+}
+
 /// SIGKILL leaves no summary, index or end magic: what was flushed (every whole
 /// second of stack time) must still read with the standard reader, and the
 /// report must say the file was cut short rather than fail.
@@ -679,34 +728,10 @@ fn a_recorder_killed_mid_run_leaves_a_file_readable_to_its_last_flush() {
         LaunchedStack::launch(&manifest, &domain, &["--record", path.to_str().unwrap()]);
     let rt = support::test_runtime(&domain, "watcher");
     let clock = rt.subscribe(&names::CLOCK.name()).unwrap();
-    let mut newest = 0;
     // At 5 s the file holds at least 2 s: the recorder may be the simulator's
     // window behind (56 steps, 1.9 s here) and flushes once a second.
-    let ran = wait_until(TIMEOUT, || {
-        let _ = clock.wait_for_wakeup(Duration::from_millis(20));
-        if let Some(tick) = clock.latest().unwrap() {
-            newest = newest.max(tick.header.stamp_ns);
-        }
-        newest >= 5_000_000_000 || stack.child.try_wait().unwrap().is_some()
-    });
-    assert!(
-        ran && newest >= 5_000_000_000,
-        "the run did not reach 5 s: {:#?}",
-        stack.drain_log()
-    );
-    let pid: i32 = stack
-        .drain_log()
-        .iter()
-        .find_map(|line| {
-            let (_, rest) = line.split_once("recorder ready (pid ")?;
-            rest.split(')').next()?.parse().ok()
-        })
-        .unwrap_or_else(|| panic!("no `recorder ready (pid N)` line: {:#?}", stack.log));
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
-    assert!(
-        wait_until(TIMEOUT, || !pid_alive(pid as u32)),
-        "the recorder survived SIGKILL"
-    );
+    let mut newest = run_until(&mut stack, &clock, 5_000_000_000);
+    kill_recorder(&mut stack);
     stack.interrupt();
     let status = stack
         .wait_exit(TIMEOUT)
@@ -785,6 +810,466 @@ fn a_recorder_killed_mid_run_leaves_a_file_readable_to_its_last_flush() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// A recorder that is restarted when it fails (and a 50 ms back-off).
+const RESTARTED_RECORDER: &str = r#"
+[process.recorder]
+kind = "recorder"
+restart = { policy = "on-failure", max_restarts = 2, backoff_ms = 50 }
+"#;
+
+/// The ticks of a recording file (one segment), up to where it can be read.
+fn ticks_of(bytes: &[u8]) -> (Vec<Tick>, BTreeMap<String, usize>) {
+    let (messages, _) = read_messages(bytes, Options::IgnoreEndMagic);
+    let ticks = messages
+        .iter()
+        .filter_map(recorder::decode::<Tick>)
+        .collect();
+    (ticks, counts(&messages))
+}
+
+/// Issue 18, "a restarted recorder overwrites its recording": the recorder is
+/// SIGKILLed mid-run with a restart policy. The first file must stay as it was
+/// cut (from step 0), the restarted recorder must write the run's next segment
+/// beside it, and the two together must hold every tick from 0 to the end
+/// except exactly the stretch `report --json` names in `gaps`.
+#[test]
+fn a_restarted_recorder_writes_the_next_segment_and_the_report_names_the_gap() {
+    let domain = unique_domain("recrestart");
+    let dir = scratch("restart");
+    let path = dir.join("run.mcap");
+    // Long enough to be going when the restarted recorder is up; ended by SIGINT.
+    let manifest = support::write_manifest(
+        "record-restart",
+        &format!(
+            "{}{RESTARTED_RECORDER}",
+            lockstep_manifest_text("record-restart", 600.0, 3)
+        ),
+    );
+    let mut stack =
+        LaunchedStack::launch(&manifest, &domain, &["--record", path.to_str().unwrap()]);
+    let rt = support::test_runtime(&domain, "watcher");
+    let clock = rt.subscribe(&names::CLOCK.name()).unwrap();
+    let progress = rt.subscribe(&names::RECORDER_PROGRESS.name()).unwrap();
+    let mut newest = run_until(&mut stack, &clock, 5_000_000_000);
+    kill_recorder(&mut stack);
+    // The restarted recorder is up, then has written a second's worth of
+    // steps the simulator published after it was.
+    assert!(
+        wait_until(TIMEOUT, || recorder_pids(&mut stack).len() >= 2
+            || stack.child.try_wait().unwrap().is_some()),
+        "the recorder was not restarted: {:#?}",
+        stack.log
+    );
+    let follow = |stamp_ns: &mut u64| {
+        let _ = clock.for_each(|t| *stamp_ns = (*stamp_ns).max(t.header.stamp_ns));
+    };
+    follow(&mut newest);
+    let wanted = newest + 1_000_000_000;
+    let mut written = 0;
+    assert!(
+        wait_until(TIMEOUT, || {
+            let _ = progress.wait_for_wakeup(Duration::from_millis(20));
+            let _ = progress.for_each(|t| written = written.max(t.header.stamp_ns));
+            written >= wanted || stack.child.try_wait().unwrap().is_some()
+        }),
+        "the restarted recorder did not get to {:.1} s: {:#?}",
+        wanted as f64 * 1e-9,
+        stack.drain_log()
+    );
+    stack.interrupt();
+    let status = stack.wait_exit(TIMEOUT).expect("the restarted run hung");
+    assert!(status.success(), "{status:?}: {:#?}", stack.log);
+    assert_eq!(
+        recorder_pids(&mut stack).len(),
+        2,
+        "the recorder was not restarted once: {:#?}",
+        stack.log
+    );
+    follow(&mut newest);
+    let steps = newest / STEP_NS + 1;
+
+    let second = recorder::segment_path(&path, 1);
+    assert_eq!(second, dir.join("run.1.mcap"));
+    assert!(!recorder::segment_path(&path, 2).exists());
+    let (first_bytes, second_bytes) = (
+        std::fs::read(&path).unwrap(),
+        std::fs::read(&second).unwrap(),
+    );
+    assert!(
+        !first_bytes.ends_with(mcap::MAGIC),
+        "the first segment was finished (or rewritten) after its recorder was killed"
+    );
+    let (_, error) = read_messages(&second_bytes, Options::ValidateChunkCrcs);
+    assert_eq!(error, None, "the restarted recorder's segment is not whole");
+    let (ticks0, counts0) = ticks_of(&first_bytes);
+    let (ticks1, counts1) = ticks_of(&second_bytes);
+    assert_eq!(
+        ticks0.first().map(|t| t.step),
+        Some(0),
+        "the first segment does not start at step 0: it was overwritten"
+    );
+    // Whole steps: the restarted recorder left out the step it joined in;
+    // the cut one may end inside its last step.
+    assert!(
+        !ticks1.is_empty(),
+        "the restarted recorder wrote no tick: {:#?}",
+        stack.log
+    );
+    for topic in [
+        "sim/truth",
+        "leader/scan",
+        "f1/scan",
+        "leader/base",
+        "leader/cmd",
+    ] {
+        let (n0, n1) = (counts0.get(topic), counts1.get(topic));
+        assert_eq!(n1, Some(&ticks1.len()), "segment 1, {topic}: {counts1:?}");
+        assert!(
+            n0.is_some_and(|n| n.abs_diff(ticks0.len()) <= 1),
+            "segment 0, {topic}: {n0:?} vs {} ticks",
+            ticks0.len()
+        );
+    }
+
+    let json = report_json(&path);
+    assert_eq!(json["truncated"], false, "{json}");
+    assert!(json["damage"].is_null(), "{json}");
+    assert_eq!(json["trailing_bytes"], 0, "{json}");
+    let gaps = json["gaps"].as_array().unwrap();
+    assert_eq!(gaps.len(), 1, "{json}");
+    let (from_s, to_s) = (
+        gaps[0]["from_s"].as_f64().unwrap(),
+        gaps[0]["to_s"].as_f64().unwrap(),
+    );
+    let ended: Vec<&str> = json["segments"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["ended"].as_str().unwrap())
+        .collect();
+    assert_eq!(ended, ["cut_short", "finished"], "{json}");
+    // Every tick from 0 to the end, except exactly those strictly inside the gap.
+    let present: BTreeSet<u64> = ticks0.iter().chain(&ticks1).map(|t| t.step).collect();
+    assert_eq!(
+        present.len(),
+        ticks0.len() + ticks1.len(),
+        "a tick is in both segments"
+    );
+    assert_eq!(
+        ticks1.last().map(|t| t.step),
+        Some(steps - 1),
+        "the recording does not reach the run's last step"
+    );
+    let mut missing = 0;
+    for k in 0..steps {
+        let t = (k * STEP_NS) as f64 * 1e-9;
+        let inside = t > from_s + 1e-6 && t < to_s - 1e-6;
+        assert_eq!(
+            present.contains(&k),
+            !inside,
+            "step {k} at {t:.4} s; the report's gap is {from_s:.4}..{to_s:.4} s"
+        );
+        missing += usize::from(inside);
+    }
+    assert!(missing > 0, "no tick is missing: the gap is empty");
+    let s = |t: &Tick| t.header.stamp_ns as f64 * 1e-9;
+    assert!(
+        (s(ticks0.last().unwrap()) - from_s).abs() < 1e-6,
+        "{from_s}"
+    );
+    assert!((s(&ticks1[0]) - to_s).abs() < 1e-6, "{to_s}");
+    let duration = json["duration_s"].as_f64().unwrap();
+    assert!(
+        (duration - (steps - 1) as f64 * STEP_S).abs() < 1e-6,
+        "report duration {duration}"
+    );
+    let (code, table, stderr) = report(&[path.as_os_str()]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(table.contains("gap: nothing recorded between"), "{table}");
+    eprintln!(
+        "recorder restarted: segment 0 to {from_s:.3} s, segment 1 from {to_s:.3} s, {missing} of {steps} steps missing"
+    );
+
+    // A new launch is a new run: the old segments go, none is read with it.
+    record_run(
+        &lockstep_manifest("record-restart-2", 2.0, 3),
+        &path,
+        "recrestart2",
+    );
+    assert!(!second.exists(), "a stale segment survived a new launch");
+    let json = report_json(&path);
+    assert_eq!(json["scenario"], "record-restart-2", "{json}");
+    assert!(json["gaps"].as_array().unwrap().is_empty(), "{json}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `echelon replay ARGS…` into a fresh domain with no node: exit code, stderr.
+fn replay(path: &Path) -> (Option<i32>, String) {
+    let domain = unique_domain("recreplay");
+    let output = Command::new(support::echelon())
+        .arg("replay")
+        .arg(path)
+        .args(["--domain", domain.name()])
+        .output()
+        .unwrap();
+    (
+        output.status.code(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+/// The byte range of a chunk record, from its index entry.
+fn chunk_range(chunk: &mcap::records::ChunkIndex) -> std::ops::Range<usize> {
+    chunk.chunk_start_offset as usize..(chunk.chunk_start_offset + chunk.chunk_length) as usize
+}
+
+/// Issue 18, "reordered chunks silently change the results": two whole, valid
+/// chunk records swapped. The report must say the recording is damaged where
+/// the first chunk is out of place (and report only what comes before it),
+/// with the summary's chunk index or, in a file without a summary, the log
+/// times alone; replay must fail on it.
+#[test]
+fn report_and_replay_refuse_a_recording_with_chunks_swapped() {
+    let dir = scratch("swapped");
+    let path = dir.join("run.mcap");
+    record_run(
+        &lockstep_manifest("record-swapped", 5.0, 4),
+        &path,
+        "recswap",
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let index = &summary.chunk_indexes;
+    assert!(index.len() >= 4, "{} chunks", index.len());
+    let (a, b) = (chunk_range(&index[1]), chunk_range(&index[2]));
+    let swapped = recorder::testing::swap_chunks(&bytes, &index[1], &index[2]).unwrap();
+    let swapped_path = dir.join("swapped.mcap");
+    std::fs::write(&swapped_path, &swapped).unwrap();
+    // As a killed recorder leaves a file: no summary (cut before chunk 3).
+    let unfinished_path = dir.join("swapped-unfinished.mcap");
+    std::fs::write(
+        &unfinished_path,
+        &swapped[..index[3].chunk_start_offset as usize],
+    )
+    .unwrap();
+
+    let whole = report_json(&path);
+    assert!(whole["damage"].is_null(), "{whole}");
+    // With the index, the reading stops at the first chunk out of place; by the
+    // log times alone, at the first that goes back (chunk 1, after chunk 2).
+    let s = |ns: u64| ns as f64 * 1e-9;
+    for (file, at, reported_to_s) in [
+        (&swapped_path, a.start, s(index[1].message_start_time)),
+        (
+            &unfinished_path,
+            a.start + (b.end - b.start) + (b.start - a.end),
+            s(index[2].message_end_time),
+        ),
+    ] {
+        let json = report_json(file);
+        let damage = json["damage"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{}: no damage: {json}", file.display()));
+        assert!(
+            damage.contains("chunk") && damage.contains(&format!("at byte {at} ")),
+            "{}: {damage}",
+            file.display()
+        );
+        assert_eq!(json["truncated"], true, "{json}");
+        let duration = json["duration_s"].as_f64().unwrap();
+        assert!(
+            duration <= reported_to_s,
+            "{}: {duration} s reported, past the damage",
+            file.display()
+        );
+        let (code, stderr) = replay(file);
+        assert!(
+            code.is_some_and(|c| c != 0),
+            "{}: replay exit {code:?}",
+            file.display()
+        );
+        assert!(
+            stderr.contains("damaged") && stderr.contains(&format!("at byte {at} ")),
+            "{}: {stderr}",
+            file.display()
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 18, "honest claims": garbage after the footer is not a cut (every
+/// message was read: `trailing_bytes`, the same metrics); damage in the first
+/// chunk still gives the report's JSON, with the damage; replay of a damaged
+/// recording fails and says where.
+#[test]
+fn report_tells_trailing_bytes_from_a_cut_and_damage_from_nothing() {
+    let dir = scratch("honest");
+    let path = dir.join("run.mcap");
+    record_run(
+        &lockstep_manifest("record-honest", 5.0, 6),
+        &path,
+        "rechonest",
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    let whole = report_json(&path);
+
+    let extended = dir.join("extended.mcap");
+    let garbage = b"appended after the footer by a copy gone wrong";
+    std::fs::write(&extended, [&bytes[..], garbage].concat()).unwrap();
+    let json = report_json(&extended);
+    assert_eq!(json["truncated"], false, "{json}");
+    assert!(json["damage"].is_null(), "{json}");
+    assert_eq!(json["trailing_bytes"], garbage.len(), "{json}");
+    assert_eq!(json["robots"], whole["robots"], "the metrics changed");
+    assert_eq!(json["duration_s"], whole["duration_s"]);
+    let (code, table, stderr) = report(&[extended.as_os_str()]);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        table.contains("after the end of the recording") && !table.contains("cut short"),
+        "{table}"
+    );
+    let (code, stderr) = replay(&extended);
+    assert_eq!(code, Some(0), "replay of a whole recording: {stderr}");
+
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let first = &summary.chunk_indexes[0];
+    let mut damaged = bytes.clone();
+    let middle = (first.chunk_start_offset + first.chunk_length / 2) as usize;
+    damaged[middle] ^= 0x10;
+    let damaged_path = dir.join("first-chunk.mcap");
+    std::fs::write(&damaged_path, &damaged).unwrap();
+    let (code, stdout, stderr) = report(&[damaged_path.as_os_str(), "--json".as_ref()]);
+    assert_eq!(code, Some(0), "{stderr}");
+    let json: serde_json::Value =
+        serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"));
+    let damage = json["damage"].as_str().unwrap_or_else(|| panic!("{json}"));
+    let at = format!("at byte {} ", first.chunk_start_offset);
+    assert!(damage.contains(&at), "{damage}");
+    assert_eq!(json["truncated"], true, "{json}");
+    let (code, stderr) = replay(&damaged_path);
+    assert!(
+        code.is_some_and(|c| c != 0),
+        "replay exit {code:?}: {stderr}"
+    );
+    assert!(
+        stderr.contains("damaged") && stderr.contains(&at),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 18, "honest claims": `replay --compare` on a recording that lacks
+/// some of the node's inputs (here two camera detections the recorder never
+/// got) must not count the outputs from there as the node's differences: it
+/// reports them apart, and the estimates before them must reproduce.
+#[test]
+fn replay_counts_outputs_after_inputs_the_recording_lacks_apart() {
+    let dir = scratch("lostinput");
+    let full = dir.join("full.mcap");
+    let manifest = support::repo().join("launch/sim/flexible.toml");
+    {
+        let domain = unique_domain("reclost");
+        let mut stack = LaunchedStack::launch(
+            &manifest,
+            &domain,
+            &[
+                "--record",
+                full.to_str().unwrap(),
+                "--set",
+                "duration_s=6.0",
+            ],
+        );
+        let status = stack.wait_exit(TIMEOUT).expect("the run did not finish");
+        assert!(status.success(), "{:#?}", stack.log);
+    }
+    // The same recording without two of f1's detections after 3 s, as if the
+    // recorder had lost them: the estimator's filter goes another way.
+    let bytes = std::fs::read(&full).unwrap();
+    let lost = dir.join("lost.mcap");
+    let cut_from = 3_000_000_000;
+    let mut dropped = Vec::new();
+    {
+        let mut writer = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&lost).unwrap(),
+        ))
+        .unwrap();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            let m = m.unwrap();
+            if m.channel.topic == "f1/leader_detection"
+                && m.publish_time >= cut_from
+                && dropped.len() < 2
+            {
+                dropped.push(m.publish_time);
+                continue;
+            }
+            writer.write(&m).unwrap();
+        }
+        writer.finish().unwrap();
+    }
+    assert_eq!(dropped.len(), 2);
+    let domain = unique_domain("reclostreplay");
+    let mut estimator = Command::new(support::echelon())
+        .args([
+            "node",
+            "--process",
+            "f1-estimator",
+            "--domain",
+            domain.name(),
+        ])
+        .arg("--manifest")
+        .arg(&manifest)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let output = Command::new(support::echelon())
+        .arg("replay")
+        .arg(&lost)
+        .args(["--domain", domain.name()])
+        .args([
+            "--topics",
+            "sim/clock,f1/leader_detection,f1/base,leader/base",
+        ])
+        .args([
+            "--wait-for",
+            "f1/leader_estimate",
+            "--compare",
+            "f1/leader_estimate",
+        ])
+        .args(["--deadline-ms", "1000"])
+        .output()
+        .unwrap();
+    let _ = estimator.kill();
+    let _ = estimator.wait();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stdout}{stderr}");
+    // Every estimate up to the first lost input reproduces, and those after it
+    // are reported apart.
+    let line = stdout
+        .lines()
+        .find(|l| l.contains("not counted"))
+        .unwrap_or_else(|| panic!("outputs after the lost inputs not reported apart: {stdout}"));
+    let before = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "f1/leader_estimate" && m.publish_time < dropped[0])
+        .count();
+    let words: Vec<&str> = stdout.split_whitespace().collect();
+    let total: usize = words[3].parse().unwrap();
+    let after: usize = line
+        .split_once(": ")
+        .and_then(|(_, rest)| rest.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert_eq!(after, total - before, "{stdout}");
+    assert!(
+        line.ends_with(" not") && !line.ends_with(" 0 not"),
+        "every estimate reproduced without the lost detections: the test shows nothing: {line}"
+    );
+    eprintln!("{line}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 /// A finished recording with a damaged chunk (one flipped byte, as a bad disk
 /// or a copy gone wrong leaves it): the report says where it stopped and why,
 /// reports the part before the damage, and exits 0. The mcap crate's own
@@ -820,7 +1305,7 @@ fn report_on_a_damaged_recording_says_so_and_reports_the_part_before_it() {
     let damage = json["damage"]
         .as_str()
         .unwrap_or_else(|| panic!("no damage: {json}"));
-    assert!(damage.contains("bytes of the file"), "{damage}");
+    assert!(damage.contains("at byte"), "{damage}");
     let (duration, full) = (
         json["duration_s"].as_f64().unwrap(),
         whole["duration_s"].as_f64().unwrap(),

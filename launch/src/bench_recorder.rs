@@ -264,11 +264,7 @@ fn one_run(file: &Path, recording: Option<&Path>) -> Result<(RunTimes, Option<f6
     // overwriting the last run's would time the kernel dropping its 170 MB of
     // page cache (about 80 ms here, inside the recorder's start-up).
     if let Some(path) = recording {
-        match std::fs::remove_file(path) {
-            Ok(()) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(e).with_context(|| format!("remove {}", path.display())),
-        }
+        crate::recording::replace_earlier(path)?;
     }
     let domain = Domain::generate(&manifest.name);
     let cpu_before = children_cpu_s();

@@ -131,6 +131,12 @@ fn main() -> ExitCode {
             };
             let mut manifest = manifest;
             let recording = echelon::recording::plan(&mut manifest, record.as_deref());
+            if let Some(path) = &recording
+                && let Err(e) = echelon::recording::replace_earlier(path)
+            {
+                eprintln!("echelon: {e:#}");
+                return ExitCode::FAILURE;
+            }
             exit(launch(&manifest, domain, grace_ms, recording.as_deref()))
         }
         Command::Check { file, sets } => {

@@ -3,6 +3,12 @@
 //! recorder process but gives it no `path` records to
 //! `runs/<name>-<UTC time>.mcap`. The recorder is started first, so that it
 //! hears the first step.
+//!
+//! A recorder never overwrites: restarted within a launch, it writes the
+//! run's next segment beside the path (`run.1.mcap`, …). A new launch is a
+//! new run: [`replace_earlier`] removes an earlier run's files at the path
+//! first (as a launch always replaced the file it records to), so that no
+//! stale segment is read as part of the new run.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -64,6 +70,25 @@ pub fn plan(manifest: &mut Manifest, record: Option<&Path>) -> Option<PathBuf> {
     Some(path)
 }
 
+/// Removes the files of an earlier run recorded at `path` (the path and its
+/// later segments), saying so; returns how many there were.
+pub fn replace_earlier(path: &Path) -> anyhow::Result<usize> {
+    use anyhow::Context;
+    let earlier = recorder::existing_segments(path);
+    for file in &earlier {
+        std::fs::remove_file(file)
+            .with_context(|| format!("remove the earlier recording {}", file.display()))?;
+    }
+    if !earlier.is_empty() {
+        tracing::info!(
+            "{} held an earlier run's recording ({} file(s)): replaced",
+            path.display(),
+            earlier.len()
+        );
+    }
+    Ok(earlier.len())
+}
+
 /// `YYYYMMDD-HHMMSS` in UTC (only ever in a file name, never in a recording).
 fn utc_stamp() -> String {
     let secs = SystemTime::now()
@@ -92,6 +117,33 @@ fn utc_stamp() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An earlier run's file and segments go; nothing else beside them.
+    #[test]
+    fn a_new_launch_replaces_the_earlier_runs_segments_only() {
+        let dir = std::env::temp_dir().join(format!("echelon-replace-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.mcap");
+        for name in [
+            "run.mcap",
+            "run.1.mcap",
+            "run.2.mcap",
+            "run.4.mcap",
+            "other.mcap",
+        ] {
+            std::fs::write(dir.join(name), b"x").unwrap();
+        }
+        assert_eq!(replace_earlier(&path).unwrap(), 3);
+        let mut left: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["other.mcap", "run.4.mcap"]);
+        assert_eq!(replace_earlier(&path).unwrap(), 0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn utc_stamps_look_like_dates() {

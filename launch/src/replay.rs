@@ -6,7 +6,17 @@
 //! Per step (one stamp), the selected topics' messages are published, the
 //! step's `sim/clock` tick last (every stage is triggered by the tick or by
 //! what follows from it); with `--wait-for TOPIC` the replay then waits until
-//! the node has published its output of that stamp before the next step.
+//! the node has published its output of that stamp (when the recording holds
+//! one) before the next step.
+//!
+//! A run's segments (a restarted recorder's `run.1.mcap`, …) are replayed as
+//! one. What the recording lacks is not blamed on the node: from the first
+//! input the recording is missing — a gap between segments, or messages the
+//! recorder lost on a replayed topic (a jump in its sequence numbers) — a node
+//! that carries state no longer sees what it saw, so the outputs from there on
+//! are counted apart (reproduced or not), and only a difference before it
+//! fails the comparison. A damaged recording is replayed up to the damage,
+//! and the replay then fails, saying where.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -48,21 +58,23 @@ struct Recorded {
     topic: String,
     type_name: String,
     stamp_ns: u64,
+    /// The publisher's sequence number (its low 32 bits, as MCAP keeps it).
+    sequence: u32,
     data: Vec<u8>,
 }
 
-fn read_raw(path: &Path) -> Result<Vec<Recorded>> {
-    let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        bail!(
-            "{} is not an MCAP file (no MCAP magic at the start)",
-            path.display()
-        );
-    }
+/// A run's raw messages, in order, and how its reading ended.
+struct RecordedRun {
+    messages: Vec<Recorded>,
+    /// Log-time stretches no segment holds (ns).
+    gaps: Vec<(u64, u64)>,
+    /// Where a segment is damaged, if one is.
+    damage: Option<String>,
+}
+
+fn read_raw(path: &Path) -> Result<RecordedRun> {
     let mut out = Vec::new();
-    let mut channels = recorder::Channels::default();
-    let stopped = recorder::for_each_record(&bytes, |record| {
-        channels.learn(&record);
+    let run = recorder::read_run(path, |channels, record| {
         if let mcap::records::Record::Message { header, data } = record
             && let Some(channel) = channels
                 .get(header.channel_id)
@@ -72,24 +84,73 @@ fn read_raw(path: &Path) -> Result<Vec<Recorded>> {
                 topic: channel.topic.clone(),
                 type_name: channel.schema.clone(),
                 stamp_ns: header.publish_time,
+                sequence: header.sequence,
                 data: data.into_owned(),
             });
         }
         Ok::<_, std::convert::Infallible>(())
-    });
-    if let Ok(Some(stop)) = stopped {
-        let what = if stop.cut_short {
-            "was cut short"
-        } else {
-            "is damaged"
-        };
+    })?;
+    for segment in &run.segments {
+        if let Some(stop) = segment.end.stop.as_ref().filter(|s| s.cut_short) {
+            tracing::warn!(
+                "{} was cut short ({stop}): its messages up to the cut are replayed",
+                segment.name
+            );
+        }
+    }
+    for gap in &run.gaps {
         tracing::warn!(
-            "{} {what} ({stop}): replaying the {} messages before that",
-            path.display(),
-            out.len()
+            "the recording has a gap from {:.3} s to {:.3} s (a restarted recorder): nothing in it is replayed",
+            gap.from_ns as f64 * 1e-9,
+            gap.to_ns as f64 * 1e-9
         );
     }
-    Ok(out)
+    Ok(RecordedRun {
+        messages: out,
+        gaps: run.gaps.iter().map(|g| (g.from_ns, g.to_ns)).collect(),
+        damage: run
+            .damage()
+            .map(|(segment, stop)| format!("{}: {stop}", segment.name)),
+    })
+}
+
+/// The first stamp from which the recording lacks an input of the replayed
+/// topics (`inputs`), and why: the start of a gap, or the last message of a
+/// topic before a jump in its sequence numbers (the recorder lost some).
+fn first_missing_input(run: &RecordedRun, inputs: &dyn Fn(&str) -> bool) -> Option<(u64, String)> {
+    let mut last: BTreeMap<&str, (u64, u32)> = BTreeMap::new();
+    let mut first: Option<(u64, String)> = run.gaps.first().map(|&(from, to)| {
+        (
+            from,
+            format!(
+                "no recording from {:.3} s to {:.3} s",
+                from as f64 * 1e-9,
+                to as f64 * 1e-9
+            ),
+        )
+    });
+    for r in run.messages.iter().filter(|r| inputs(&r.topic)) {
+        // A jump forward (a restarted publisher starts again from 0).
+        let jump = last
+            .get(r.topic.as_str())
+            .map(|&(stamp, seq)| (stamp, r.sequence.wrapping_sub(seq)))
+            .filter(|&(_, jump)| jump > 1 && jump < u32::MAX / 2);
+        if let Some((stamp, jump)) = jump
+            && first.as_ref().is_none_or(|(f, _)| stamp < *f)
+        {
+            first = Some((
+                stamp,
+                format!(
+                    "{}: {} message(s) after {:.3} s are not in the recording",
+                    r.topic,
+                    jump - 1,
+                    stamp as f64 * 1e-9
+                ),
+            ));
+        }
+        last.insert(r.topic.as_str(), (r.stamp_ns, r.sequence));
+    }
+    first
 }
 
 /// A publisher for one recorded type.
@@ -191,14 +252,32 @@ macro_rules! for_type {
 }
 
 pub fn run(args: ReplayArgs) -> Result<()> {
-    let recorded = read_raw(&args.run)?;
-    if recorded.is_empty() {
+    let run = read_raw(&args.run)?;
+    let recorded = &run.messages;
+    if recorded.is_empty() && run.damage.is_none() {
         bail!(
             "{} has no raw (echelon-raw) channels to replay",
             args.run.display()
         );
     }
     let selected = |topic: &str| args.topics.is_empty() || args.topics.iter().any(|t| t == topic);
+    // The node's inputs: what is replayed, but for its own outputs.
+    let is_output = |topic: &str| {
+        args.wait_for.as_deref() == Some(topic) || args.compare.as_deref() == Some(topic)
+    };
+    let missing_from = first_missing_input(&run, &|topic| selected(topic) && !is_output(topic));
+    if let Some((stamp, why)) = &missing_from {
+        tracing::warn!(
+            "the recording lacks inputs from {:.3} s on ({why}): outputs from there are counted apart",
+            *stamp as f64 * 1e-9
+        );
+    }
+    let after_missing = |stamp: u64| missing_from.as_ref().is_some_and(|(from, _)| stamp > *from);
+    let waited_for: std::collections::BTreeSet<u64> = recorded
+        .iter()
+        .filter(|r| args.wait_for.as_deref() == Some(r.topic.as_str()))
+        .map(|r| r.stamp_ns)
+        .collect();
     let domain = match &args.domain {
         Some(d) => Domain::new(d)?,
         None => Domain::from_env()?,
@@ -228,7 +307,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         _ => None,
     };
     let mut ports: BTreeMap<String, Box<dyn RawPort>> = BTreeMap::new();
-    for r in &recorded {
+    for r in recorded {
         if !selected(&r.topic) || ports.contains_key(&r.topic) {
             continue;
         }
@@ -286,7 +365,8 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         let ticked = step
             .iter()
             .any(|r| is_clock(r) && ports.contains_key(&r.topic));
-        if let (Some(sink), true) = (&wait_sink, ticked) {
+        // Only for an output the recorded node gave too.
+        if let (Some(sink), true, true) = (&wait_sink, ticked, waited_for.contains(&stamp)) {
             let started = Instant::now();
             loop {
                 sink.drain(&mut produced)?;
@@ -294,6 +374,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
                     break;
                 }
                 if started.elapsed() >= deadline {
+                    if after_missing(stamp) {
+                        // Counted apart below, with what the recording lacks.
+                        break;
+                    }
                     bail!(
                         "no output on {} for the step at {:.3} s within {} ms",
                         args.wait_for.as_deref().unwrap_or_default(),
@@ -323,24 +407,130 @@ pub fn run(args: ReplayArgs) -> Result<()> {
             .filter(|r| &r.topic == topic)
             .map(|r| (r.stamp_ns, r.data.as_slice()))
             .collect();
-        let same = expected
-            .iter()
-            .filter(|(s, d)| outputs.get(s).is_some_and(|o| o.as_slice() == **d))
-            .count();
+        let tally = Tally::of(&expected, outputs, &after_missing);
         println!(
-            "{topic}: {same} of {} recorded messages reproduced bit for bit ({} received)",
+            "{topic}: {} of {} recorded messages reproduced bit for bit ({} received)",
+            tally.same + tally.after_same,
             expected.len(),
             outputs.len()
         );
-        if same != expected.len() {
+        if let Some((stamp, why)) = &missing_from {
+            println!(
+                "{topic}: {} message(s) after {:.3} s, where the recording lacks inputs ({why}), not counted: {} reproduced, {} not",
+                tally.after_same + tally.after_other,
+                *stamp as f64 * 1e-9,
+                tally.after_same,
+                tally.after_other
+            );
+        }
+        if tally.differ > 0 {
             bail!(
-                "{} of {} messages on {topic} differ from the recording",
-                expected.len() - same,
-                expected.len()
+                "{} of {} messages on {topic} with every input recorded differ from the recording",
+                tally.differ,
+                tally.same + tally.differ
             );
         }
     } else {
         println!("replayed {steps} steps, {} topics", ports.len());
     }
+    if let Some(damage) = &run.damage {
+        bail!(
+            "the recording is damaged ({damage}): only the {steps} steps before the damage were replayed"
+        );
+    }
     Ok(())
+}
+
+/// The recorded outputs of a comparison by what became of them.
+#[derive(Debug, Default, PartialEq, Eq)]
+struct Tally {
+    /// Every input recorded: reproduced, or different (or not produced).
+    same: usize,
+    differ: usize,
+    /// After the first input the recording lacks.
+    after_same: usize,
+    after_other: usize,
+}
+
+impl Tally {
+    fn of(
+        expected: &BTreeMap<u64, &[u8]>,
+        outputs: &BTreeMap<u64, Vec<u8>>,
+        after_missing: &dyn Fn(u64) -> bool,
+    ) -> Tally {
+        let mut t = Tally::default();
+        for (stamp, data) in expected {
+            let same = outputs.get(stamp).is_some_and(|o| o.as_slice() == *data);
+            match (after_missing(*stamp), same) {
+                (false, true) => t.same += 1,
+                (false, false) => t.differ += 1,
+                (true, true) => t.after_same += 1,
+                (true, false) => t.after_other += 1,
+            }
+        }
+        t
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn message(topic: &str, stamp_ns: u64, sequence: u32) -> Recorded {
+        Recorded {
+            topic: topic.to_owned(),
+            type_name: String::new(),
+            stamp_ns,
+            sequence,
+            data: Vec::new(),
+        }
+    }
+
+    /// A jump in an input's sequence numbers, or a gap, is where the
+    /// recording starts to lack inputs; an output's own jump is not.
+    #[test]
+    fn the_first_missing_input_is_a_sequence_jump_or_a_gap() {
+        let mut run = RecordedRun {
+            messages: vec![
+                message("f1/base", 10, 0),
+                message("f1/base", 20, 1),
+                message("f1/leader_estimate", 20, 4),
+                message("f1/base", 30, 2),
+                message("f1/leader_estimate", 40, 9),
+                message("f1/base", 50, 5),
+            ],
+            gaps: Vec::new(),
+            damage: None,
+        };
+        let inputs = |t: &str| t == "f1/base";
+        let (from, why) = first_missing_input(&run, &inputs).unwrap();
+        assert_eq!(from, 30, "{why}");
+        assert!(why.contains("f1/base: 2 message(s)"), "{why}");
+        run.gaps.push((25, 28));
+        assert_eq!(first_missing_input(&run, &inputs).unwrap().0, 25);
+        run.messages.truncate(4);
+        run.gaps.clear();
+        assert_eq!(first_missing_input(&run, &inputs), None);
+    }
+
+    /// Outputs after the first missing input are counted apart, whether
+    /// reproduced or not; only a difference before it counts against the node.
+    #[test]
+    fn outputs_after_a_missing_input_are_counted_apart() {
+        let expected: BTreeMap<u64, &[u8]> =
+            BTreeMap::from([(1, &b"a"[..]), (2, b"b"), (3, b"c"), (4, b"d")]);
+        let outputs = BTreeMap::from([(1, b"a".to_vec()), (3, b"c".to_vec()), (4, b"x".to_vec())]);
+        let tally = Tally::of(&expected, &outputs, &|s| s > 2);
+        assert_eq!(
+            tally,
+            Tally {
+                same: 1,
+                differ: 1,
+                after_same: 1,
+                after_other: 1
+            }
+        );
+        let tally = Tally::of(&expected, &outputs, &|s| s > 1);
+        assert_eq!((tally.same, tally.differ), (1, 0));
+    }
 }

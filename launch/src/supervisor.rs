@@ -69,11 +69,16 @@ struct Running {
     child: Child,
     /// Restarts so far.
     restarts: u32,
+    /// Its place in the manifest's start order, which a restart keeps: the
+    /// stack stops in reverse of it (a restarted recorder must still stop
+    /// after the simulator, or the run's end goes unrecorded).
+    order: usize,
 }
 
 struct Pending {
     spec: Process,
     restarts: u32,
+    order: usize,
     at: Instant,
 }
 
@@ -160,12 +165,12 @@ struct Stack<'a> {
 
 impl Stack<'_> {
     fn run(&mut self, manifest: &Manifest, events: &Receiver<Event>) -> Result<Outcome> {
-        for spec in &manifest.processes {
+        for (order, spec) in manifest.processes.iter().enumerate() {
             if let Some(signal) = pending_signal(events) {
                 tracing::info!("signal {signal} during start-up: stopping");
                 return Ok(Outcome::Interrupted);
             }
-            match self.start(spec.clone(), 0) {
+            match self.start(spec.clone(), 0, order) {
                 Ok(()) => {}
                 Err(e) if spec.required => {
                     return Ok(Outcome::Failed(format!("{}: {e:#}", spec.name)));
@@ -217,8 +222,9 @@ impl Stack<'_> {
         }
     }
 
-    /// Spawns `spec` and waits until it reports ready.
-    fn start(&mut self, spec: Process, restarts: u32) -> Result<()> {
+    /// Spawns `spec` (`order`: its place in the start order) and waits until
+    /// it reports ready.
+    fn start(&mut self, spec: Process, restarts: u32, order: usize) -> Result<()> {
         let (ready_read, ready_write) = cloexec_pipe().context("create the readiness pipe")?;
         let mut command = self.command(&spec);
         let ready_fd = ready_write.as_raw_fd();
@@ -250,11 +256,20 @@ impl Stack<'_> {
         match wait_ready(ready_read, spec.ready_timeout, &mut child) {
             Ok(()) => {
                 tracing::info!("{} ready (pid {pid})", spec.name);
-                self.running.push(Running {
-                    spec,
-                    child,
-                    restarts,
-                });
+                let at = self
+                    .running
+                    .iter()
+                    .position(|r| r.order > order)
+                    .unwrap_or(self.running.len());
+                self.running.insert(
+                    at,
+                    Running {
+                        spec,
+                        child,
+                        restarts,
+                        order,
+                    },
+                );
                 Ok(())
             }
             Err(e) => {
@@ -343,7 +358,12 @@ impl Stack<'_> {
                 index += 1;
                 continue;
             };
-            let Running { spec, restarts, .. } = self.running.remove(index);
+            let Running {
+                spec,
+                restarts,
+                order,
+                ..
+            } = self.running.remove(index);
             if status.success() {
                 tracing::info!("{} finished", spec.name);
                 if spec.ends_stack {
@@ -370,6 +390,7 @@ impl Stack<'_> {
                     self.pending.push(Pending {
                         spec,
                         restarts: restarts + 1,
+                        order,
                         at: Instant::now() + delay,
                     });
                 }
@@ -386,19 +407,25 @@ impl Stack<'_> {
     fn restart_due(&mut self) -> Result<Option<Outcome>> {
         let now = Instant::now();
         while let Some(i) = self.pending.iter().position(|p| p.at <= now) {
-            let Pending { spec, restarts, .. } = self.pending.remove(i);
+            let Pending {
+                spec,
+                restarts,
+                order,
+                ..
+            } = self.pending.remove(i);
             let name = spec.name.clone();
             let required = spec.required;
             let policy_left = match spec.restart {
                 RestartPolicy::OnFailure { max_restarts, .. } => restarts < max_restarts,
                 RestartPolicy::Never => false,
             };
-            if let Err(e) = self.start(spec.clone(), restarts) {
+            if let Err(e) = self.start(spec.clone(), restarts, order) {
                 if policy_left {
                     tracing::warn!("restart of {name} failed: {e:#}; trying again");
                     self.pending.push(Pending {
                         spec,
                         restarts: restarts + 1,
+                        order,
                         at: Instant::now() + Duration::from_millis(200),
                     });
                 } else if required {
@@ -411,7 +438,8 @@ impl Stack<'_> {
         Ok(None)
     }
 
-    /// Stops every child, in reverse start order.
+    /// Stops every child, in reverse start order (the manifest's, restarts
+    /// included).
     fn stop_all(&mut self) {
         self.pending.clear();
         while let Some(mut running) = self.running.pop() {

@@ -6,9 +6,25 @@
 //! table or JSON, and the thesis's figures as SVG.
 //!
 //! It reads the recorder's raw channels (each message's bytes, named by its
-//! type) and the manifest stored in the recording's metadata, and works on a
-//! recording cut short by a crash: it says so (`truncated`) and reports what
-//! is there. Only when nothing at all can be reported is it an error.
+//! type) and the manifest stored in the recording's metadata, through the
+//! checking reader of `recorder::readback`, and never claims more than the
+//! file holds:
+//!
+//! - a run is all its segments (`run.mcap`, `run.1.mcap`, … written by a
+//!   restarted recorder), read as one; the stretches no segment holds are
+//!   `gaps` (`from_s`, `to_s`: the last time recorded before and the first
+//!   after; nothing strictly between is in the recording);
+//! - `truncated`: the run's end is missing (its last segment was cut short,
+//!   as by a SIGKILL, or is damaged); what is there is reported;
+//! - `damage`: a segment could not be read to its end (a bad CRC, chunks out
+//!   of order or not as the summary's index lists them, log times going
+//!   backwards, …), with the file and the byte; the metrics cover what was
+//!   read before it, and the report is given even when that is nothing;
+//! - `trailing_bytes`: bytes after a segment's end magic, not part of the
+//!   recording and ignored (the recording itself is whole).
+//!
+//! Only a file that cannot be read, is not MCAP, or holds no message and no
+//! damage is an error.
 
 pub mod svg;
 
@@ -29,10 +45,20 @@ use crate::manifest::Manifest;
 pub struct Recording {
     pub manifest: Option<Manifest>,
     pub manifest_problem: Option<String>,
+    /// The run's end is missing: its last segment stops early.
     pub truncated: bool,
-    /// Why a finished file could not be read to its end (a damaged chunk);
-    /// everything before the damage is reported.
+    /// Why a segment could not be read to its end (a damaged chunk, chunks
+    /// out of order, …): the file and byte; everything before it is reported.
     pub damage: Option<String>,
+    /// Bytes after the end of the segments' recordings, ignored.
+    pub trailing_bytes: u64,
+    /// How each segment of the run was read.
+    pub segments: Vec<SegmentRead>,
+    /// Stretches of the run no segment holds, log time (ns).
+    pub gaps_ns: Vec<(u64, u64)>,
+    /// The first file read is this segment of its run (its earlier ones
+    /// were not read), when above 0.
+    pub first_segment: u32,
     pub truths: Vec<GroundTruth>,
     pub commands: BTreeMap<String, Vec<BaseCommand>>,
     pub detections: BTreeMap<String, Vec<LeaderDetection>>,
@@ -43,6 +69,27 @@ pub struct Recording {
 }
 
 use recorder::read_raw as decode;
+
+/// One file of a recorded run, as it was read.
+#[derive(Debug, Clone)]
+pub struct SegmentRead {
+    pub path: PathBuf,
+    pub messages: u64,
+    /// Log times of its first and last message (ns).
+    pub log_times: Option<(u64, u64)>,
+    pub ended: SegmentEnded,
+}
+
+/// How a segment ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmentEnded {
+    /// Its recorder finished it.
+    Finished,
+    /// Its recorder was stopped mid-file (a crash, SIGKILL).
+    CutShort,
+    Damaged,
+}
 
 impl Recording {
     /// The part of the recording from `from_s` to `to_s` of its time (seconds
@@ -67,6 +114,10 @@ impl Recording {
             manifest_problem: self.manifest_problem.clone(),
             truncated: self.truncated,
             damage: self.damage.clone(),
+            trailing_bytes: self.trailing_bytes,
+            segments: self.segments.clone(),
+            gaps_ns: self.gaps_ns.clone(),
+            first_segment: self.first_segment,
             truths: self
                 .truths
                 .iter()
@@ -87,86 +138,37 @@ impl Recording {
     }
 }
 
-/// Reads `path`. Errors only if the file cannot be read or is not MCAP at all.
+/// Reads the run recorded at `path`: `path` and the later segments beside it
+/// (see the module docs). Errors only if a file cannot be read, the first is
+/// not MCAP at all, or the run holds neither a message nor damage.
 pub fn read(path: &Path) -> Result<Recording> {
-    let bytes = std::fs::read(path).with_context(|| format!("read {}", path.display()))?;
-    if bytes.is_empty() {
-        bail!("{} is empty", path.display());
-    }
-    if !bytes.starts_with(mcap::MAGIC) {
-        bail!(
-            "{} is not an MCAP file (no MCAP magic at the start)",
-            path.display()
-        );
-    }
-    let mut rec = Recording {
-        truncated: !bytes.ends_with(mcap::MAGIC),
-        ..Recording::default()
-    };
-    let mut channels = recorder::Channels::default();
-    let stopped = recorder::for_each_record(&bytes, |record| {
-        channels.learn(&record);
-        match record {
-            mcap::records::Record::Metadata(meta) => {
-                if let Some(text) = meta.metadata.get("manifest") {
-                    match crate::manifest::load_str(
-                        Path::new("recorded manifest"),
-                        text.clone(),
-                        &[],
-                        &crate::registry::kind_specs(),
-                    ) {
-                        Ok(m) => rec.manifest = Some(m),
-                        Err(e) => rec.manifest_problem = Some(e.to_string()),
-                    }
-                }
-            }
-            mcap::records::Record::Message { header, data } => {
-                let Some(recorder::RecordedChannel { topic, schema, .. }) =
-                    channels.get(header.channel_id)
-                else {
-                    return Ok(());
-                };
-                rec.messages += 1;
-                let robot = topic
-                    .rsplit_once('/')
-                    .map(|(r, _)| r.trim_start_matches('/').to_owned());
-                match schema.as_str() {
-                    GroundTruth::TYPE_NAME => rec.truths.extend(decode::<GroundTruth>(&data)),
-                    FormationReference::TYPE_NAME => {
-                        rec.formation_references
-                            .extend(decode::<FormationReference>(&data))
-                    }
-                    BaseCommand::TYPE_NAME => {
-                        if let (Some(robot), Some(m)) = (robot, decode::<BaseCommand>(&data)) {
-                            rec.commands.entry(robot).or_default().push(m);
-                        }
-                    }
-                    LeaderDetection::TYPE_NAME => {
-                        if let (Some(robot), Some(m)) = (robot, decode::<LeaderDetection>(&data)) {
-                            rec.detections.entry(robot).or_default().push(m);
-                        }
-                    }
-                    RelativePoseEstimate::TYPE_NAME => {
-                        if let (Some(robot), Some(m)) =
-                            (robot, decode::<RelativePoseEstimate>(&data))
-                        {
-                            rec.estimates.entry(robot).or_default().push(m);
-                        }
-                    }
-                    _ => {}
-                }
-            }
-            _ => {}
-        }
+    let mut rec = Recording::default();
+    let run = recorder::read_run(path, |channels, record| {
+        take(&mut rec, channels, record);
         Ok::<_, std::convert::Infallible>(())
-    });
-    if let Ok(Some(stop)) = stopped {
-        rec.truncated = true;
-        if !stop.cut_short {
-            rec.damage = Some(stop.to_string());
-        }
-    }
-    if rec.messages == 0 {
+    })?;
+    rec.segments = run
+        .segments
+        .iter()
+        .map(|segment| SegmentRead {
+            path: PathBuf::from(&segment.name),
+            messages: segment.end.messages,
+            log_times: segment.end.log_times,
+            ended: match &segment.end.stop {
+                None => SegmentEnded::Finished,
+                Some(stop) if stop.cut_short => SegmentEnded::CutShort,
+                Some(_) => SegmentEnded::Damaged,
+            },
+        })
+        .collect();
+    rec.truncated = run.truncated();
+    rec.damage = run
+        .damage()
+        .map(|(segment, stop)| format!("{}: {stop}", segment.name));
+    rec.trailing_bytes = run.trailing_bytes();
+    rec.gaps_ns = run.gaps.iter().map(|g| (g.from_ns, g.to_ns)).collect();
+    rec.first_segment = run.first_segment.unwrap_or(0);
+    if rec.messages == 0 && rec.damage.is_none() {
         bail!(
             "{} holds no messages{}",
             path.display(),
@@ -178,6 +180,64 @@ pub fn read(path: &Path) -> Result<Recording> {
         );
     }
     Ok(rec)
+}
+
+/// Keeps what the report uses of one record.
+fn take(rec: &mut Recording, channels: &recorder::Channels, record: mcap::records::Record<'_>) {
+    match record {
+        mcap::records::Record::Metadata(meta) => {
+            // Every segment carries the same manifest: the first one read is kept.
+            if rec.manifest.is_some() || rec.manifest_problem.is_some() {
+                return;
+            }
+            if let Some(text) = meta.metadata.get("manifest") {
+                match crate::manifest::load_str(
+                    Path::new("recorded manifest"),
+                    text.clone(),
+                    &[],
+                    &crate::registry::kind_specs(),
+                ) {
+                    Ok(m) => rec.manifest = Some(m),
+                    Err(e) => rec.manifest_problem = Some(e.to_string()),
+                }
+            }
+        }
+        mcap::records::Record::Message { header, data } => {
+            let Some(recorder::RecordedChannel { topic, schema, .. }) =
+                channels.get(header.channel_id)
+            else {
+                return;
+            };
+            rec.messages += 1;
+            let robot = topic
+                .rsplit_once('/')
+                .map(|(r, _)| r.trim_start_matches('/').to_owned());
+            match schema.as_str() {
+                GroundTruth::TYPE_NAME => rec.truths.extend(decode::<GroundTruth>(&data)),
+                FormationReference::TYPE_NAME => {
+                    rec.formation_references
+                        .extend(decode::<FormationReference>(&data))
+                }
+                BaseCommand::TYPE_NAME => {
+                    if let (Some(robot), Some(m)) = (robot, decode::<BaseCommand>(&data)) {
+                        rec.commands.entry(robot).or_default().push(m);
+                    }
+                }
+                LeaderDetection::TYPE_NAME => {
+                    if let (Some(robot), Some(m)) = (robot, decode::<LeaderDetection>(&data)) {
+                        rec.detections.entry(robot).or_default().push(m);
+                    }
+                }
+                RelativePoseEstimate::TYPE_NAME => {
+                    if let (Some(robot), Some(m)) = (robot, decode::<RelativePoseEstimate>(&data)) {
+                        rec.estimates.entry(robot).or_default().push(m);
+                    }
+                }
+                _ => {}
+            }
+        }
+        _ => {}
+    }
 }
 
 /// p50 / p95 / max of a sample.
@@ -230,16 +290,44 @@ pub struct RobotReport {
 pub struct Report {
     pub scenario: String,
     pub duration_s: f64,
+    /// The run's end is missing from the recording (its last segment stops
+    /// early, cut short or damaged): the metrics cover what is there.
     pub truncated: bool,
-    /// Why a finished recording could not be read to its end (`truncated` is
-    /// then true too): the metrics cover the part before the damage.
+    /// Why a segment could not be read to its end (file, byte, what): the
+    /// metrics cover the part before the damage.
     pub damage: Option<String>,
+    /// Bytes after the end of the recording, not part of it (ignored).
+    pub trailing_bytes: u64,
+    /// Stretches of the run that no segment holds (a restarted recorder).
+    pub gaps: Vec<GapReport>,
+    /// The files of the run, in order.
+    pub segments: Vec<SegmentReport>,
     /// The smallest λ₂ of the communication graph {(i, j): d_ij ≤ R} over the run
     /// (chapter 3, with R of its virtual-structure controllers).
     pub lambda2_min: Option<f64>,
     pub robots: BTreeMap<String, RobotReport>,
     /// What could not be computed, and why.
     pub missing: Vec<String>,
+}
+
+/// A stretch of the run the recording lacks, on the report's time axis:
+/// `from_s` is the last time recorded before it, `to_s` the first after it;
+/// nothing strictly between the two was recorded.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct GapReport {
+    pub from_s: f64,
+    pub to_s: f64,
+}
+
+/// One file of the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct SegmentReport {
+    pub path: String,
+    pub messages: u64,
+    /// Its first and last log time on the report's time axis.
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+    pub ended: SegmentEnded,
 }
 
 /// A formation slot: arc length behind the leader along its path, and offset to its left.
@@ -430,11 +518,45 @@ pub fn analyse(rec: &Recording) -> Report {
         }
         robots.insert(name.clone(), r);
     }
+    let gaps: Vec<GapReport> = rec
+        .gaps_ns
+        .iter()
+        .map(|&(from, to)| GapReport {
+            from_s: time(from),
+            to_s: time(to),
+        })
+        .collect();
+    if rec.first_segment > 0 {
+        missing.push(format!(
+            "the recording read is segment {} of its run (a restarted recorder's): the run's start is in its earlier segments",
+            rec.first_segment
+        ));
+    }
+    if !gaps.is_empty() {
+        missing.push(format!(
+            "the recording has {} gap(s) (a restarted recorder): the metrics cover the recorded stretches only",
+            gaps.len()
+        ));
+    }
+    let segments = rec
+        .segments
+        .iter()
+        .map(|s| SegmentReport {
+            path: s.path.display().to_string(),
+            messages: s.messages,
+            from_s: s.log_times.map(|(a, _)| time(a)),
+            to_s: s.log_times.map(|(_, b)| time(b)),
+            ended: s.ended,
+        })
+        .collect();
     Report {
         scenario,
         duration_s: time(t1),
         truncated: rec.truncated,
         damage: rec.damage.clone(),
+        trailing_bytes: rec.trailing_bytes,
+        gaps,
+        segments,
         lambda2_min,
         robots,
         missing,
@@ -745,6 +867,18 @@ pub fn table(report: &Report) -> String {
             (None, false) => String::new(),
         }
     );
+    for gap in &report.gaps {
+        out.push_str(&format!(
+            "gap: nothing recorded between {:.3} s and {:.3} s (the recorder restarted)\n",
+            gap.from_s, gap.to_s
+        ));
+    }
+    if report.trailing_bytes > 0 {
+        out.push_str(&format!(
+            "note: {} byte(s) after the end of the recording, not part of it, ignored\n",
+            report.trailing_bytes
+        ));
+    }
     out.push_str(&format!(
         "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8}\n",
         "robot",

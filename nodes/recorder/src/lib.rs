@@ -62,6 +62,26 @@
 //! still readable up to its last flush with a reader that skips the end magic
 //! (`mcap::sans_io::LinearReaderOptions::with_skip_end_magic`), or repairable with
 //! `mcap recover`.
+//!
+//! # Restarts: segments, never an overwrite
+//!
+//! A file is always created new ([`Recording::create_segment`]). A recorder
+//! that finds its path taken is a restarted one (the launcher clears a path
+//! when a launch starts): it records the run's next segment beside it,
+//! `run.1.mcap`, `run.2.mcap`, … ([`segment_path`]), each with its number in
+//! the metadata (`segment`). [`RunReader`] reads a run's segments as one
+//! recording and names the stretch between two as a [`Gap`]; in lockstep a
+//! restarted recorder leaves out the step it joined in, so that every step in
+//! a segment is whole.
+//!
+//! # Reading back
+//!
+//! [`for_each_record`] reads a file checking what a standard reader takes on
+//! trust: lengths, CRCs (chunks, data and summary sections), chunks against
+//! the summary's index, log times never going backwards, the statistics; it
+//! stops at the first damage and says what and at which byte, tells a file
+//! cut short (a killed writer) from a damaged one, and counts bytes after the
+//! end of the recording (see `readback`).
 
 pub mod node;
 pub mod params;
@@ -75,14 +95,17 @@ mod views;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{Seek, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use interfaces::geometry::Pose2;
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
 pub use params::{CompressionKind, ParamsError, RecorderParams};
-pub use readback::{Channels, MAX_RECORD_BYTES, ReadStop, RecordedChannel, for_each_record};
+pub use readback::{
+    Channels, Gap, MAX_RECORD_BYTES, Problem, ReadEnd, ReadStop, RecordedChannel, RunEnd, RunError,
+    RunReader, SEGMENT_KEY, SegmentEnd, for_each_record, read_run,
+};
 pub use schema::SchemaKind;
 pub use sequencer::{Sequencer, Staging, TopicQueue};
 pub use sink::FileSink;
@@ -279,6 +302,8 @@ pub enum RecordError {
     Io(#[from] std::io::Error),
     #[error("JSON: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("{path} exists: a recording is never overwritten")]
+    Exists { path: String },
     #[error("cannot create {path}: {source}")]
     Create {
         path: String,
@@ -400,28 +425,61 @@ pub(crate) struct Registry {
 }
 
 impl Recording<FileSink> {
-    /// Creates (or truncates) the file at `path`, with default options.
+    /// Creates the file at `path` (never an existing one), with default options.
     pub fn create(path: impl AsRef<Path>, setup: &RecordingSetup) -> Result<Self, RecordError> {
         Self::create_with(path, setup, &RecordingOptions::default())
     }
 
-    /// Creates (or truncates) the file at `path`, creating its directory.
+    /// Creates the file at `path`, creating its directory; an existing file
+    /// is an error ([`RecordError::Exists`]), never truncated.
     pub fn create_with(
         path: impl AsRef<Path>,
         setup: &RecordingSetup,
         options: &RecordingOptions,
     ) -> Result<Self, RecordError> {
-        let path = path.as_ref();
-        let fail = |source| RecordError::Create {
+        let file = create_new(path.as_ref())?;
+        Self::on_file(path.as_ref(), file, setup, options, 0)
+    }
+
+    /// Creates the first segment of the run at `first` that does not exist
+    /// yet ([`segment_path`]): `first` itself for a fresh run, the next
+    /// segment when an earlier recorder of the run left its own (a restart).
+    /// Returns the recording, its segment number and its path.
+    pub fn create_segment(
+        first: impl AsRef<Path>,
+        setup: &RecordingSetup,
+        options: &RecordingOptions,
+    ) -> Result<(Self, u32, PathBuf), RecordError> {
+        let first = first.as_ref();
+        for segment in 0..MAX_SEGMENTS {
+            let path = segment_path(first, segment);
+            match create_new(&path) {
+                Ok(file) => {
+                    let rec = Self::on_file(&path, file, setup, options, segment)?;
+                    return Ok((rec, segment, path));
+                }
+                Err(RecordError::Exists { .. }) => continue,
+                Err(e) => return Err(e),
+            }
+        }
+        Err(RecordError::Options(format!(
+            "{}: {MAX_SEGMENTS} segments exist already",
+            first.display()
+        )))
+    }
+
+    fn on_file(
+        path: &Path,
+        file: File,
+        setup: &RecordingSetup,
+        options: &RecordingOptions,
+        segment: u32,
+    ) -> Result<Self, RecordError> {
+        let sink = FileSink::new(256 * 1024, file).map_err(|source| RecordError::Create {
             path: path.display().to_string(),
             source,
-        };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(fail)?;
-        }
-        let file = File::create(path).map_err(fail)?;
-        let sink = FileSink::new(256 * 1024, file).map_err(fail)?;
-        Recording::new(sink, setup, options)
+        })?;
+        Recording::new_segment(sink, setup, options, segment)
     }
 
     /// [`Recording::finish`], then the file's buffers are flushed and synced to disk.
@@ -439,6 +497,17 @@ impl<W: Write + Seek> Recording<W> {
         w: W,
         setup: &RecordingSetup,
         options: &RecordingOptions,
+    ) -> Result<Self, RecordError> {
+        Self::new_segment(w, setup, options, 0)
+    }
+
+    /// [`Recording::new`] for segment `segment` of its run: the metadata
+    /// says which (`segment`), so a reader can tell the run's files apart.
+    pub fn new_segment(
+        w: W,
+        setup: &RecordingSetup,
+        options: &RecordingOptions,
+        segment: u32,
     ) -> Result<Self, RecordError> {
         if options.flush_interval_ns == 0 {
             return Err(RecordError::Options("flush_interval_ns must be > 0".into()));
@@ -474,6 +543,7 @@ impl<W: Write + Seek> Recording<W> {
             ("raw_encoding".to_owned(), RAW_ENCODING.to_owned()),
             ("raw_endianness".to_owned(), ENDIANNESS.to_owned()),
             ("world_frame".to_owned(), WORLD_FRAME.to_owned()),
+            (SEGMENT_KEY.to_owned(), segment.to_string()),
         ]);
         writer.write_metadata(&Metadata {
             name: METADATA_NAME.to_owned(),
@@ -638,6 +708,83 @@ impl<W: Write + Seek> Recording<W> {
             "recorder",
             &text,
         )
+    }
+}
+
+/// Damage that reads as a valid file record by record, for the reader's tests
+/// and the fuzz target's seeds.
+#[doc(hidden)]
+pub mod testing {
+    use mcap::records::ChunkIndex;
+
+    /// `bytes` with the records of chunks `a` and `b` (a before b, as the
+    /// summary's index gives them) swapped: every chunk's own CRC holds.
+    pub fn swap_chunks(bytes: &[u8], a: &ChunkIndex, b: &ChunkIndex) -> Option<Vec<u8>> {
+        let range = |c: &ChunkIndex| {
+            let start = usize::try_from(c.chunk_start_offset).ok()?;
+            let end = start.checked_add(usize::try_from(c.chunk_length).ok()?)?;
+            (end <= bytes.len()).then_some(start..end)
+        };
+        let (a, b) = (range(a)?, range(b)?);
+        if a.end > b.start {
+            return None;
+        }
+        Some(
+            [
+                &bytes[..a.start],
+                &bytes[b.clone()],
+                &bytes[a.end..b.start],
+                &bytes[a],
+                &bytes[b.end..],
+            ]
+            .concat(),
+        )
+    }
+}
+
+/// How many segments a run may have (a restart each).
+pub const MAX_SEGMENTS: u32 = 10_000;
+
+/// The path of segment `segment` of the run recorded at `first`: `first`
+/// itself for segment 0, then `run.1.mcap`, `run.2.mcap`, … beside it (the
+/// number before the extension). A restarted recorder writes the next one.
+pub fn segment_path(first: &Path, segment: u32) -> PathBuf {
+    if segment == 0 {
+        return first.to_path_buf();
+    }
+    let stem = first.file_stem().unwrap_or_default().to_string_lossy();
+    let name = match first.extension() {
+        Some(ext) => format!("{stem}.{segment}.{}", ext.to_string_lossy()),
+        None => format!("{stem}.{segment}"),
+    };
+    first.with_file_name(name)
+}
+
+/// The segments of the run at `first` on disk, in order: from `first` up to
+/// the first number missing.
+pub fn existing_segments(first: &Path) -> Vec<PathBuf> {
+    (0..MAX_SEGMENTS)
+        .map(|n| segment_path(first, n))
+        .take_while(|p| p.exists())
+        .collect()
+}
+
+/// Opens a new file at `path` (creating its directory), refusing an
+/// existing one: a recording is never truncated.
+fn create_new(path: &Path) -> Result<File, RecordError> {
+    let fail = |source| RecordError::Create {
+        path: path.display().to_string(),
+        source,
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(fail)?;
+    }
+    match File::options().write(true).create_new(true).open(path) {
+        Ok(file) => Ok(file),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(RecordError::Exists {
+            path: path.display().to_string(),
+        }),
+        Err(e) => Err(fail(e)),
     }
 }
 

@@ -17,6 +17,16 @@
 //!
 //! On SIGINT/SIGTERM (or any error): drain every queue, write everything, finish
 //! the file (summary and index), sync it.
+//!
+//! A restart never overwrites: the recorder creates its file new
+//! (`create_new`), and when the path exists an earlier recorder of the same
+//! run wrote it and was killed; this one records the run's next segment
+//! beside it (`run.1.mcap`, `run.2.mcap`, …, see [`crate::segment_path`]).
+//! `echelon report` and `replay` read a run's segments as one recording and
+//! name the stretch between two segments as a gap. In lockstep the restarted
+//! recorder leaves out the step it joined in (partly published before it
+//! subscribed), so each segment holds whole steps only; the launcher clears a
+//! path's segments when a new launch starts.
 
 use std::cell::RefCell;
 use std::fmt::Debug;
@@ -86,6 +96,7 @@ trait AnyPort {
     fn front_stamp(&self) -> Option<u64>;
     fn write_front(&self, rec: &mut Recording<Sink>, log_time_ns: u64) -> Result<(), RecordError>;
     fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError>;
+    fn discard_front(&self);
     fn counts(&self) -> (u64, u64);
 }
 
@@ -133,6 +144,10 @@ impl<T: Recordable + Debug> AnyPort for Port<T> {
         Staging::<Sink>::declare(&*self.queue.borrow(), rec)
     }
 
+    fn discard_front(&self) {
+        Staging::<Sink>::discard_front(&mut *self.queue.borrow_mut())
+    }
+
     fn counts(&self) -> (u64, u64) {
         let q = self.queue.borrow();
         (q.received(), q.lost())
@@ -158,6 +173,9 @@ impl Staging<Sink> for Staged<'_> {
     }
     fn declare(&self, rec: &mut Recording<Sink>) -> Result<(), RecordError> {
         self.0.declare(rec)
+    }
+    fn discard_front(&mut self) {
+        self.0.discard_front()
     }
 }
 
@@ -236,23 +254,44 @@ pub fn run(
     } else {
         TfSource::Localisation
     };
-    let mut rec =
-        Recording::create_with(&params.path, &setup, &params.recording_options(tf_source))?;
-    let mut writeback = Writeback::open(&params.path);
+    let (mut rec, segment, path) =
+        Recording::create_segment(&params.path, &setup, &params.recording_options(tf_source))?;
+    if segment > 0 {
+        tracing::warn!(
+            "{} exists: an earlier recorder of this run was stopped; recording its segment {segment} to {}",
+            params.path.display(),
+            path.display()
+        );
+    }
+    let mut writeback = Writeback::open(&path);
+    // The clock last: a tick heard was then published after every other port
+    // was open, so the steps after it are heard whole (see `Sequencer::joining`).
     let mut ports: Vec<Box<dyn AnyPort>> = Vec::with_capacity(named.len());
-    for (_, topic) in &named {
-        ports.push(open_topic(rt, topic, params)?);
+    let clock_at = named
+        .iter()
+        .position(|(_, topic)| **topic == RecordedTopic::Clock);
+    for (i, (_, topic)) in named.iter().enumerate() {
+        if Some(i) != clock_at {
+            ports.push(open_topic(rt, topic, params)?);
+        }
+    }
+    if let Some(i) = clock_at {
+        ports.insert(i, open_topic(rt, named[i].1, params)?);
     }
     for port in &ports {
         port.declare(&mut rec)?;
     }
     let mut progress = rt.publish(&names::RECORDER_PROGRESS.name())?;
-    let mut sequencer = Sequencer::new(params.commit_lag_ticks);
+    let mut sequencer = if lockstep && segment > 0 {
+        Sequencer::joining(params.commit_lag_ticks)
+    } else {
+        Sequencer::new(params.commit_lag_ticks)
+    };
     rt.ready();
     tracing::info!(
         "recording {} topics to {} ({})",
         ports.len(),
-        params.path.display(),
+        path.display(),
         if lockstep { "lockstep" } else { "real time" }
     );
 
@@ -463,8 +502,12 @@ fn finish(
         .map(|p| p.counts())
         .fold((0, 0), |(r, l), (pr, pl)| (r + pr, l + pl));
     let stats = rec.finish_file()?;
+    let joined = match sequencer.discarded() {
+        0 => String::new(),
+        n => format!(", {n} of the step it joined in left out"),
+    };
     tracing::info!(
-        "recorded {received} messages ({lost} lost, {} late) as {} MCAP messages in {} chunks, {:.3} s of log time",
+        "recorded {received} messages ({lost} lost, {} late{joined}) as {} MCAP messages in {} chunks, {:.3} s of log time",
         sequencer.late(),
         stats.messages,
         stats.chunks,

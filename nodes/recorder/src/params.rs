@@ -26,8 +26,10 @@ pub enum CompressionKind {
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecorderParams {
-    /// The MCAP file to write. Its directory is created; an existing file is
-    /// replaced.
+    /// The MCAP file to write (the first segment of the run). Its directory
+    /// is created; an existing file is never overwritten: it is an earlier
+    /// recorder's of this run (a restart), and the next segment is written
+    /// beside it (`run.1.mcap`, …).
     pub path: PathBuf,
     pub compression: CompressionKind,
     /// Target uncompressed chunk size, KiB (a flush also closes a chunk).

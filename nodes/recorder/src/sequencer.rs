@@ -19,6 +19,13 @@
 //!
 //! In real time there is nothing to wait for: every message is written as it is
 //! drained, logged at the monotonic "now".
+//!
+//! A restarted recorder joins a lockstep run mid-step: the messages of the
+//! step it joined in were partly published before it subscribed. With
+//! [`Sequencer::joining`] the first tick it hears, and everything stamped up to
+//! it, is left out, so that its segment holds whole steps only. That first
+//! tick was published after every port was open (the node opens the clock
+//! last), so every message of the steps after it was heard.
 
 use std::collections::VecDeque;
 use std::io::{Seek, Write};
@@ -140,6 +147,8 @@ pub trait Staging<W: Write + Seek> {
     fn write_front(&mut self, rec: &mut Recording<W>, log_time_ns: u64) -> Result<(), RecordError>;
     /// Registers the topic's raw channel.
     fn declare(&self, rec: &mut Recording<W>) -> Result<(), RecordError>;
+    /// Drops the oldest waiting message unwritten.
+    fn discard_front(&mut self);
 }
 
 impl<T: Recordable, W: Write + Seek> Staging<W> for TopicQueue<T> {
@@ -162,6 +171,12 @@ impl<T: Recordable, W: Write + Seek> Staging<W> for TopicQueue<T> {
 
     fn declare(&self, rec: &mut Recording<W>) -> Result<(), RecordError> {
         rec.declare::<T>(&self.topic)
+    }
+
+    fn discard_front(&mut self) {
+        if let Some(staged) = self.items.pop_front() {
+            self.spare.push(staged);
+        }
     }
 }
 
@@ -207,6 +222,9 @@ impl<W: Write + Seek, S: Staging<W> + ?Sized> Staging<W> for Box<S> {
     fn declare(&self, rec: &mut Recording<W>) -> Result<(), RecordError> {
         (**self).declare(rec)
     }
+    fn discard_front(&mut self) {
+        (**self).discard_front()
+    }
 }
 
 /// When a message is logged.
@@ -225,6 +243,19 @@ pub struct Sequencer {
     pending: VecDeque<Tick>,
     committed_ns: Option<u64>,
     late: u64,
+    joining: Joining,
+    discarded: u64,
+}
+
+/// Whether the steps up to the first tick heard are left out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Joining {
+    /// From the start of the run: every step is whole.
+    No,
+    /// Mid-run, no tick heard yet.
+    WaitingForTick,
+    /// Mid-run: messages stamped up to this are left out.
+    Through(u64),
 }
 
 impl Sequencer {
@@ -235,13 +266,38 @@ impl Sequencer {
             pending: VecDeque::with_capacity(64),
             committed_ns: None,
             late: 0,
+            joining: Joining::No,
+            discarded: 0,
         }
+    }
+
+    /// [`Sequencer::new`] for a recorder that joins a run mid-way (a
+    /// restart): the first tick it hears and everything stamped up to it are
+    /// left out (see the module docs).
+    pub fn joining(lag_ticks: usize) -> Self {
+        Sequencer {
+            joining: Joining::WaitingForTick,
+            ..Sequencer::new(lag_ticks)
+        }
+    }
+
+    /// Messages left out because they belong to the step the recorder joined in.
+    pub fn discarded(&self) -> u64 {
+        self.discarded
     }
 
     /// A tick arrived on the clock topic. A tick not newer than the newest one
     /// known is ignored.
     pub fn on_tick(&mut self, tick: &Tick) {
         let stamp = tick.header.stamp_ns;
+        match self.joining {
+            Joining::WaitingForTick => {
+                self.joining = Joining::Through(stamp);
+                return;
+            }
+            Joining::Through(through) if stamp <= through => return,
+            _ => {}
+        }
         let newest = self
             .pending
             .back()
@@ -354,6 +410,16 @@ impl Sequencer {
             let Some((stamp, i)) = best else {
                 return Ok(());
             };
+            let left_out = match self.joining {
+                Joining::No => false,
+                Joining::WaitingForTick => true,
+                Joining::Through(through) => stamp <= through,
+            };
+            if left_out {
+                queues[i].discard_front();
+                self.discarded += 1;
+                continue;
+            }
             let log_time = match when {
                 LogTime::Stamp => stamp,
                 LogTime::At(now) => now,

@@ -887,8 +887,8 @@ fn chunks_are_cut_at_every_second_of_stack_time() {
     }
 }
 
-/// Messages read back through [`for_each_record`], and the error that stopped it.
-fn read_back(bytes: &[u8]) -> (usize, Option<ReadStop>) {
+/// Messages read back through [`for_each_record`], and how it ended.
+fn read_back(bytes: &[u8]) -> (usize, ReadEnd) {
     let mut messages = 0;
     let end = for_each_record(bytes, |record| {
         if matches!(record, mcap::records::Record::Message { .. }) {
@@ -897,6 +897,7 @@ fn read_back(bytes: &[u8]) -> (usize, Option<ReadStop>) {
         Ok::<_, ()>(())
     })
     .unwrap();
+    assert_eq!(end.messages as usize, messages);
     (messages, end)
 }
 
@@ -907,10 +908,15 @@ fn read_back(bytes: &[u8]) -> (usize, Option<ReadStop>) {
 fn a_damaged_chunk_stops_the_reading_with_a_reason_and_never_aborts() {
     let (bytes, _) = record_stack(30, 0, false, &RecordingOptions::default());
     let (all, end) = read_back(&bytes);
-    assert!(end.is_none(), "an undamaged file reads to its end: {end:?}");
+    assert!(
+        end.stop.is_none(),
+        "an undamaged file reads to its end: {end:?}"
+    );
+    assert!(end.finished && end.trailing_bytes == 0, "{end:?}");
     // Cut in half, as by a SIGKILL: it stops at the cut, and says it was cut.
     let (before_cut, end) = read_back(&bytes[..bytes.len() / 2]);
-    assert!(end.is_some_and(|stop| stop.cut_short) && before_cut < all);
+    assert!(end.stop.is_some_and(|stop| stop.cut_short) && before_cut < all);
+    assert!(!end.finished);
     assert_eq!(all, all_messages(&bytes).len());
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
     let chunk = &summary.chunk_indexes[0];
@@ -926,18 +932,104 @@ fn a_damaged_chunk_stops_the_reading_with_a_reason_and_never_aborts() {
         let mut damaged = bytes.clone();
         damaged[records_at + at] ^= 0x10;
         let (messages, end) = read_back(&damaged);
-        let stop = end.unwrap_or_else(|| panic!("damage at byte {at} of the chunk went unnoticed"));
+        let stop = end
+            .stop
+            .unwrap_or_else(|| panic!("damage at byte {at} of the chunk went unnoticed"));
         assert!(
             !stop.cut_short,
             "a finished file is damaged, not cut short: {stop}"
         );
-        assert!(messages < all, "{stop}");
+        assert_eq!(stop.at, chunk.chunk_start_offset, "{stop}");
+        // Nothing of the damaged chunk is passed on.
+        assert_eq!(messages, 0, "{stop}");
     }
+}
+
+/// Two whole chunks swapped: the reader stops at the first one out of place,
+/// before any of its messages, with the summary's index (a finished file) or
+/// the log times alone (a file without a summary, as a killed recorder leaves).
+#[test]
+fn chunks_out_of_order_stop_the_reading_before_their_messages() {
+    let (bytes, _) = record_stack(120, 0, false, &RecordingOptions::default());
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let index = &summary.chunk_indexes;
+    assert!(index.len() >= 4, "{} chunks", index.len());
+    let (all, _) = read_back(&bytes);
+    let swapped = crate::testing::swap_chunks(&bytes, &index[1], &index[2]).unwrap();
+    assert_eq!(swapped.len(), bytes.len());
+    let before: usize = all_messages(&bytes)
+        .iter()
+        .filter(|m| m.log_time < index[1].message_start_time)
+        .count();
+    let (messages, end) = read_back(&swapped);
+    let stop = end.stop.expect("swapped chunks went unnoticed");
+    assert!(!stop.cut_short, "{stop}");
+    assert!(matches!(stop.problem, Problem::NotIndexed(_)), "{stop}");
+    assert_eq!(stop.at, index[1].chunk_start_offset, "{stop}");
+    assert_eq!(messages, before, "{stop}");
+    assert!(messages < all);
+    // Without the summary: chunk 2, now first, still follows chunk 0; chunk 1
+    // after it begins before chunk 2's end.
+    let unfinished = &swapped[..index[3].chunk_start_offset as usize];
+    let (messages, end) = read_back(unfinished);
+    let stop = end
+        .stop
+        .expect("swapped chunks went unnoticed without a summary");
+    assert!(
+        matches!(stop.problem, Problem::ChunkOutOfOrder { .. }),
+        "{stop}"
+    );
+    assert!(
+        !stop.cut_short,
+        "chunks out of order are damage, not a cut: {stop}"
+    );
+    let moved_at = index[2].chunk_start_offset + index[2].chunk_length - index[1].chunk_length;
+    assert_eq!(stop.at, moved_at, "{stop}");
+    let in_chunk_2 = all_messages(&bytes)
+        .iter()
+        .filter(|m| (index[2].message_start_time..=index[2].message_end_time).contains(&m.log_time))
+        .count();
+    assert_eq!(messages, before + in_chunk_2);
+}
+
+/// Bytes after the end magic are not the recording: every message is read,
+/// the file counts as finished, and the extra bytes are counted.
+#[test]
+fn bytes_after_the_end_magic_are_counted_not_taken_for_a_cut() {
+    let (bytes, _) = record_stack(30, 0, false, &RecordingOptions::default());
+    let (all, _) = read_back(&bytes);
+    let mut extended = bytes.clone();
+    extended.extend_from_slice(b"appended by a copy gone wrong");
+    let (messages, end) = read_back(&extended);
+    assert!(end.stop.is_none(), "{:?}", end.stop);
+    assert!(end.finished);
+    assert_eq!(end.trailing_bytes, 29);
+    assert_eq!(messages, all);
+}
+
+/// Damage no chunk CRC covers: the metadata (the recorded manifest), found by
+/// the data section's CRC; a summary that lists more messages than the file
+/// holds, found by its statistics.
+#[test]
+fn damage_outside_the_chunks_is_found_by_the_section_crcs() {
+    let (bytes, _) = record_stack(30, 0, false, &RecordingOptions::default());
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let meta = &summary.metadata_indexes[0];
+    let mut damaged = bytes.clone();
+    // A byte of the manifest text, inside the metadata record.
+    let text = b"mode = ";
+    let at = damaged.windows(text.len()).position(|w| w == text).unwrap();
+    assert!((meta.offset as usize..(meta.offset + meta.length) as usize).contains(&at));
+    damaged[at] = b'M';
+    let (_, end) = read_back(&damaged);
+    let stop = end.stop.expect("damaged metadata went unnoticed");
+    assert!(matches!(stop.problem, Problem::DataCrc { .. }), "{stop}");
 }
 
 #[test]
 fn a_killed_recorder_leaves_a_file_readable_up_to_its_last_flush() {
     let dir = std::env::temp_dir().join(format!("echelon-recorder-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
     let path = dir.join("killed.mcap");
     let mut rec = Recording::create(&path, &setup()).unwrap();
     let mut written_at_flush = 0;
@@ -1013,6 +1105,7 @@ fn a_killed_recorder_leaves_a_file_readable_up_to_its_last_flush() {
 #[test]
 fn finish_file_writes_a_complete_file() {
     let dir = std::env::temp_dir().join(format!("echelon-recorder-finish-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
     let path = dir.join("sub/finished.mcap");
     let mut rec = Recording::create(&path, &setup()).unwrap();
     for k in 0..10 {
