@@ -401,6 +401,106 @@ fn lockstep_simulator_paused_changes_nothing_in_the_recording() {
     }
 }
 
+/// Every stretch of `recording` without a ground truth that no named gap
+/// covers: what was lost unsaid. In lockstep every step has its truth; in
+/// real time a simulator late on a loaded machine skips a step or two (and
+/// logs it), so only a longer hole counts there.
+fn unnamed_holes(recording: &echelon::report::Recording, mode: Mode) -> Vec<(u64, u64)> {
+    let step_ns = 33_300_000u64;
+    let longest_ok = match mode {
+        Mode::Lockstep => step_ns * 3 / 2,
+        Mode::Realtime => step_ns * 7 / 2,
+    };
+    recording
+        .truths
+        .windows(2)
+        .map(|w| (w[0].header.stamp_ns, w[1].header.stamp_ns))
+        .filter(|(a, b)| b - a > longest_ok)
+        .filter(|(a, b)| {
+            !recording
+                .gaps_ns
+                .iter()
+                .any(|(from, to)| *from <= a + step_ns && *to + step_ns >= *b)
+        })
+        .collect()
+}
+
+/// The recorder killed: restarted, it records on in the run's next segment;
+/// the report names the gap between the segments, and nothing else of the
+/// run is missing, from its first step to its last.
+fn recorder_killed(mode: Mode) {
+    let _one = (mode == Mode::Realtime).then(|| REALTIME.lock().unwrap_or_else(|e| e.into_inner()));
+    let run = run("recorder", Fault::Kill, mode);
+    assert!(run.success, "the stack failed: {:#?}", run.log);
+    let recording = read(&run);
+    assert!(
+        recording.segments.len() >= 2,
+        "the restarted recorder wrote no second segment: {:#?}",
+        run.log
+    );
+    assert!(
+        !recording.gaps_ns.is_empty() && recording.gaps_ns.len() < recording.segments.len(),
+        "gaps {:?} for {} segments",
+        recording.gaps_ns,
+        recording.segments.len()
+    );
+    let holes = unnamed_holes(&recording, mode);
+    assert!(holes.is_empty(), "lost and not named: {holes:?}");
+    let report = echelon::report::analyse(&recording);
+    assert!(
+        (report.duration_s - RUN_S).abs() < 0.5,
+        "the run's recording holds {} s of {RUN_S}",
+        report.duration_s
+    );
+    assert_no_collision(&run, &report);
+}
+
+#[test]
+fn lockstep_recorder_killed_records_on_in_a_named_next_segment() {
+    recorder_killed(Mode::Lockstep);
+}
+
+#[test]
+fn realtime_recorder_killed_records_on_in_a_named_next_segment() {
+    recorder_killed(Mode::Realtime);
+}
+
+/// The recorder paused in lockstep: the simulator waits for it, so nothing
+/// is lost, and the recording is the unpaused run's, byte for byte.
+#[test]
+fn lockstep_recorder_paused_loses_nothing() {
+    let run = run("recorder", Fault::Pause, Mode::Lockstep);
+    assert!(run.success, "the stack failed: {:#?}", run.log);
+    let recording = read(&run);
+    assert!(recording.gaps_ns.is_empty(), "gaps {:?}", recording.gaps_ns);
+    let (a, b) = (
+        messages(&run.recording),
+        &baseline(Mode::Lockstep, FLEXIBLE).messages,
+    );
+    assert_eq!(a.len(), b.len(), "message counts differ");
+    assert!(
+        a == *b,
+        "the paused recorder's recording differs from the unpaused run's"
+    );
+}
+
+/// The recorder paused in real time: the stack does not wait for it; what
+/// its queues could not hold is lost, and must be named.
+#[test]
+fn realtime_recorder_paused_loses_nothing_unnamed() {
+    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let run = run("recorder", Fault::Pause, Mode::Realtime);
+    assert!(run.success, "the stack failed: {:#?}", run.log);
+    let recording = read(&run);
+    let holes = unnamed_holes(&recording, Mode::Realtime);
+    assert!(
+        holes.is_empty(),
+        "lost and not named: {holes:?}: {:#?}",
+        run.log
+    );
+    assert_no_collision(&run, &echelon::report::analyse(&recording));
+}
+
 #[test]
 fn realtime_simulator_paused_every_robot_moves_again() {
     survives("sim", Fault::Pause, Mode::Realtime);
