@@ -69,6 +69,12 @@ pub enum Problem {
     TooLong(u64),
     #[error("a chunk header that does not fit its record")]
     BadChunkHeader,
+    #[error("a record whose {0} does not fit inside it")]
+    BadLength(&'static str),
+    #[error(
+        "a record with opcode {0:#04x} inside a chunk, which holds only schemas, channels and messages"
+    )]
+    NotInChunk(u8),
     #[error(
         "chunks out of order: this chunk's messages begin at log time {start} ns, before the previous chunk's end at {previous} ns"
     )]
@@ -244,6 +250,126 @@ fn known(opcode: u8) -> bool {
     (op::HEADER..=op::DATA_END).contains(&opcode)
 }
 
+/// The fields of a record body, walked to check that every length inside
+/// it fits before the mcap crate parses it: its parser reserves whatever a
+/// string's length prefix says (4 GiB for a flipped high byte, found by the
+/// fuzz target) and slices an attachment's CRC without a check.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize, what: &'static str) -> Result<&'a [u8], Problem> {
+        if n > self.0.len() {
+            return Err(Problem::BadLength(what));
+        }
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Ok(head)
+    }
+
+    fn len32(&mut self, what: &'static str) -> Result<usize, Problem> {
+        let b = self.take(4, what)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+    }
+
+    fn string(&mut self, what: &'static str) -> Result<(), Problem> {
+        let n = self.len32(what)?;
+        self.take(n, what).map(|_| ())
+    }
+
+    /// A map: its length in bytes, then entries, each checked by `entry`.
+    fn map(
+        &mut self,
+        what: &'static str,
+        entry: impl Fn(&mut Fields<'a>) -> Result<(), Problem>,
+    ) -> Result<(), Problem> {
+        let n = self.len32(what)?;
+        let mut inner = Fields(self.take(n, what)?);
+        while !inner.0.is_empty() {
+            entry(&mut inner)?;
+        }
+        Ok(())
+    }
+}
+
+/// Checks the lengths inside a record body of `opcode` (see [`Fields`]).
+fn check_lengths(opcode: u8, body: &[u8]) -> Result<(), Problem> {
+    let mut f = Fields(body);
+    let strings = |f: &mut Fields<'_>| {
+        f.string("map key")?;
+        f.string("map value")
+    };
+    let ints = |f: &mut Fields<'_>| f.take(2 + 8, "map entry").map(|_| ());
+    match opcode {
+        op::HEADER => {
+            f.string("profile")?;
+            f.string("library")?;
+        }
+        op::FOOTER => drop(f.take(20, "footer")?),
+        op::SCHEMA => {
+            f.take(2, "schema id")?;
+            f.string("schema name")?;
+            f.string("schema encoding")?;
+            let n = f.len32("schema data")?;
+            f.take(n, "schema data")?;
+        }
+        op::CHANNEL => {
+            f.take(4, "channel ids")?;
+            f.string("topic")?;
+            f.string("message encoding")?;
+            f.map("channel metadata", strings)?;
+        }
+        op::MESSAGE => drop(f.take(22, "message header")?),
+        op::CHUNK_INDEX => {
+            f.take(32, "chunk index")?;
+            f.map("message index offsets", ints)?;
+            f.take(8, "chunk index")?;
+            f.string("compression")?;
+            f.take(16, "chunk index sizes")?;
+        }
+        op::ATTACHMENT => {
+            f.take(16, "attachment times")?;
+            f.string("attachment name")?;
+            f.string("media type")?;
+            let b = f.take(8, "attachment data")?;
+            let n = u64::from_le_bytes(
+                b.try_into()
+                    .map_err(|_| Problem::BadLength("attachment data"))?,
+            );
+            let n = usize::try_from(n).map_err(|_| Problem::BadLength("attachment data"))?;
+            f.take(n, "attachment data")?;
+            f.take(4, "attachment CRC")?;
+        }
+        op::ATTACHMENT_INDEX => {
+            f.take(40, "attachment index")?;
+            f.string("attachment name")?;
+            f.string("media type")?;
+        }
+        op::STATISTICS => {
+            f.take(42, "statistics")?;
+            f.map("channel message counts", ints)?;
+        }
+        op::METADATA => {
+            f.string("metadata name")?;
+            f.map("metadata", strings)?;
+        }
+        op::METADATA_INDEX => {
+            f.take(16, "metadata index")?;
+            f.string("metadata name")?;
+        }
+        op::SUMMARY_OFFSET => drop(f.take(17, "summary offset")?),
+        op::DATA_END => drop(f.take(4, "data end")?),
+        // Chunks are read by hand, message indexes not at all.
+        _ => {}
+    }
+    Ok(())
+}
+
+/// [`mcap::parse_record`], after [`check_lengths`].
+fn parse(opcode: u8, body: &[u8]) -> Result<Record<'_>, Problem> {
+    check_lengths(opcode, body)?;
+    Ok(mcap::parse_record(opcode, body)?)
+}
+
 /// The first pass: the top-level records by their lengths, the end of the
 /// file, and the summary.
 fn layout(bytes: &[u8]) -> Layout {
@@ -294,13 +420,13 @@ fn layout(bytes: &[u8]) -> Layout {
                 summary_from = Some(end);
             }
             op::CHUNK_INDEX | op::STATISTICS if summary_from.is_some() => {
-                match mcap::parse_record(opcode, body) {
+                match parse(opcode, body) {
                     Ok(Record::ChunkIndex(index)) => out.chunk_index.push(index),
                     Ok(Record::Statistics(stats)) => out.statistics = Some(stats),
                     Ok(_) => {}
-                    Err(e) => {
+                    Err(problem) => {
                         out.records.pop();
-                        stop(&mut out, pos, e.into());
+                        stop(&mut out, pos, problem);
                         return out;
                     }
                 }
@@ -500,12 +626,12 @@ fn open_chunk<E>(
                 rest = &rest[n..];
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
-                if opcode == op::MESSAGE_INDEX {
-                    continue;
+                if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                    return Ok(Err(Problem::NotInChunk(opcode)));
                 }
-                let record = match mcap::parse_record(opcode, data) {
+                let record = match parse(opcode, data) {
                     Ok(record) => record,
-                    Err(e) => return Ok(Err(e.into())),
+                    Err(problem) => return Ok(Err(problem)),
                 };
                 if let Record::Message { header, .. } = &record
                     && let Err(problem) = reading.message(header.log_time, Some(head))
@@ -572,8 +698,8 @@ fn walk<E>(
                 }
                 _ => Ok(()),
             },
-            opcode => match mcap::parse_record(opcode, body) {
-                Err(e) => Err(e.into()),
+            opcode => match parse(opcode, body) {
+                Err(problem) => Err(problem),
                 Ok(record) => {
                     let checked = match &record {
                         Record::Message { header, .. } => reading.message(header.log_time, None),

@@ -1378,3 +1378,58 @@ fn millimetre_arrays_print_the_numbers_the_shortest_form_of_the_rounded_range_re
 fn round_to_mm(range_m: f32) -> f32 {
     (range_m * 1000.0).round() / 1000.0
 }
+
+/// A record: opcode, length, body.
+fn record_bytes(opcode: u8, body: &[u8]) -> Vec<u8> {
+    [&[opcode][..], &(body.len() as u64).to_le_bytes(), body].concat()
+}
+
+/// An MCAP string: its length, then its bytes.
+fn mcap_string(s: &str) -> Vec<u8> {
+    [&(s.len() as u32).to_le_bytes()[..], s.as_bytes()].concat()
+}
+
+/// Found by the fuzz target: lengths inside a record that the mcap crate's
+/// parser takes on trust, a string's (it reserved 4 GiB for a metadata
+/// record's name) and an attachment's (it sliced its CRC past the end and
+/// panicked). The reader refuses them before parsing, naming the field.
+#[test]
+fn lengths_inside_a_record_are_checked_before_it_is_parsed() {
+    let header = record_bytes(
+        mcap::records::op::HEADER,
+        &[mcap_string(""), mcap_string("test")].concat(),
+    );
+    let file = |record: Vec<u8>| [mcap::MAGIC, &header[..], &record[..]].concat();
+    // A metadata record whose name claims 0xFFFF_FF7F bytes.
+    let metadata = record_bytes(
+        mcap::records::op::METADATA,
+        &[&0xFFFF_FF7Fu32.to_le_bytes()[..], b"echelon", &[0; 4]].concat(),
+    );
+    let (_, end) = read_back(&file(metadata));
+    let stop = end.stop.expect("a garbage string length went unnoticed");
+    assert!(
+        matches!(stop.problem, Problem::BadLength("metadata name")),
+        "{stop}"
+    );
+    assert!(!stop.cut_short, "{stop}");
+    // An attachment whose data takes the bytes of its CRC.
+    let attachment = record_bytes(
+        mcap::records::op::ATTACHMENT,
+        &[
+            &[0u8; 16][..],
+            &mcap_string("a"),
+            &mcap_string("b"),
+            &2u64.to_le_bytes(),
+            &[1, 2],
+        ]
+        .concat(),
+    );
+    let (_, end) = read_back(&file(attachment));
+    let stop = end
+        .stop
+        .expect("an attachment without its CRC went unnoticed");
+    assert!(
+        matches!(stop.problem, Problem::BadLength("attachment CRC")),
+        "{stop}"
+    );
+}
