@@ -14,7 +14,7 @@ const MANIFEST: &str = "launch/sim/flexible_distributed.toml";
 
 /// Two free loopback ports (the shipped manifest's fixed ones would collide
 /// between tests running at once).
-fn free_ports() -> (u16, u16) {
+pub(crate) fn free_ports() -> (u16, u16) {
     let a = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let b = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     (
@@ -25,7 +25,7 @@ fn free_ports() -> (u16, u16) {
 
 /// `--set`s that move the bridges' endpoints to `sim_port` (the simulator's
 /// bridge) and `leader_port` (the leader's bridge to its followers).
-fn endpoints(sim_port: u16, leader_port: u16) -> Vec<String> {
+pub(crate) fn endpoints(sim_port: u16, leader_port: u16) -> Vec<String> {
     let at = |port: u16| format!("[\"tcp/127.0.0.1:{port}\"]");
     let mut sets = vec![
         format!("process.sim-bridge.params.listen={}", at(sim_port)),

@@ -11,6 +11,7 @@ mod support;
 
 mod bench;
 mod bridge;
+mod check;
 mod distributed;
 mod hokuyo;
 mod leader_follower;

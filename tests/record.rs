@@ -42,7 +42,7 @@ fn scratch(tag: &str) -> PathBuf {
 /// The chapter 5 world with the leader driving its waypoint path and f1 standing
 /// 2 m behind it (no pipeline: an uncontrolled robot whose sensors still run, so
 /// that its camera's detections are recorded).
-fn lockstep_manifest(name: &str, duration_s: f64, seed: u64) -> PathBuf {
+pub(crate) fn lockstep_manifest(name: &str, duration_s: f64, seed: u64) -> PathBuf {
     let repo = support::repo();
     let urdf = repo.join("robots/p3at.urdf");
     let world = repo.join("launch/worlds/ch5.toml");

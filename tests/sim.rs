@@ -32,11 +32,19 @@ fn sim_manifest(
             )
         })
         .unwrap_or_default();
+    // The test is every robot's controller, from outside the manifest.
+    let external: Vec<String> = robots
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("[robots.")?.strip_suffix(']'))
+        .map(|r| format!("\"{r}/cmd\""))
+        .collect();
+    let external = external.join(", ");
     let robots = robots.replace("URDF", &repo.join("robots/p3at.urdf").display().to_string());
     support::write_manifest(
         name,
         &format!(
-            "name = \"{name}\"\nmode = \"lockstep\"\nseed = 11\nduration_s = {duration_s}\n{world}\n{robots}\n\
+            "name = \"{name}\"\nmode = \"lockstep\"\nseed = 11\nduration_s = {duration_s}\n{world}\n\
+             external = [{external}]\n{robots}\n\
              [process.sim]\nkind = \"sim\"\nends_stack = true\n[process.sim.params]\n{params}\n"
         ),
     )

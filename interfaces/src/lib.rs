@@ -8,6 +8,7 @@ pub mod robot_model;
 pub mod runtime;
 pub mod seed;
 pub mod topic;
+pub mod user_file;
 
 /// Re-exported so that crates defining messages can `#[derive(ZeroCopySend)]` without
 /// depending on iceoryx2 themselves (the derive expands to an unqualified trait path).

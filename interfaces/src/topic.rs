@@ -181,6 +181,118 @@ impl<T> fmt::Display for TopicName<T> {
     }
 }
 
+impl<T: crate::msg::Message> TopicName<T> {
+    /// The topic as a stack check sees it, without its Rust type.
+    pub fn spec(&self) -> TopicSpec {
+        TopicSpec {
+            name: self.name.clone(),
+            type_name: T::TYPE_NAME,
+            qos: self.qos,
+            payload_size: std::mem::size_of::<T>(),
+            payload_align: std::mem::align_of::<T>(),
+        }
+    }
+}
+
+/// A resolved topic without its Rust type: what `echelon check` needs to know of
+/// a port before anything runs (which processes meet on it, whether they agree
+/// on its type, whether its limits hold them, how much shared memory it takes).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicSpec {
+    pub name: String,
+    /// The message's iceoryx2 type name: processes that disagree on it cannot
+    /// open the topic together.
+    pub type_name: &'static str,
+    pub qos: Qos,
+    pub payload_size: usize,
+    pub payload_align: usize,
+}
+
+/// What iceoryx2 0.10 adds to every sample (its header: node, publisher, element
+/// count, payload offset), rounded up: a bound, not the exact figure.
+const SAMPLE_HEADER_BYTES: u64 = 64;
+/// iceoryx2's defaults for the ports echelon opens (it sets neither): samples a
+/// subscriber may hold at once, samples a publisher may have on loan.
+pub const SUBSCRIBER_MAX_BORROWED: usize = 2;
+pub const PUBLISHER_MAX_LOANED: usize = 2;
+/// Shared memory is handed out in pages.
+const PAGE_BYTES: u64 = 4096;
+
+impl TopicSpec {
+    /// The queue depth the service is created with (as `Runtime` creates it):
+    /// the most a subscriber may ask for.
+    pub fn service_buffer(&self) -> usize {
+        self.qos
+            .max_buffer
+            .max(self.qos.buffer)
+            .max(self.qos.history)
+            .max(1)
+    }
+
+    /// One sample in shared memory: header and payload, aligned.
+    pub fn chunk_bytes(&self) -> u64 {
+        let align = (self.payload_align as u64).max(8);
+        let payload = (self.payload_size as u64).div_ceil(align) * align;
+        (SAMPLE_HEADER_BYTES + payload).div_ceil(align) * align
+    }
+
+    /// `samples` chunks, in whole pages.
+    pub fn pages_for(&self, samples: usize) -> u64 {
+        (self.chunk_bytes().saturating_mul(samples as u64)).div_ceil(PAGE_BYTES) * PAGE_BYTES
+    }
+
+    /// The size of one publisher's data segment: iceoryx2 sizes it for the
+    /// topic's worst case (every possible subscriber holding a full queue and
+    /// its borrowed samples, the history, the publisher's loans), whatever the
+    /// stack connects. On tmpfs it is sparse: pages are backed only once a
+    /// sample is written there, and samples are reused, so what a publisher
+    /// really takes is what its subscribers can hold at once (see
+    /// [`Self::samples_in_flight`]).
+    pub fn publisher_segment_bytes(&self) -> u64 {
+        self.pages_for(
+            self.qos
+                .max_subscribers
+                .saturating_mul(self.service_buffer() + SUBSCRIBER_MAX_BORROWED)
+                .saturating_add(self.qos.history)
+                .saturating_add(PUBLISHER_MAX_LOANED),
+        )
+    }
+
+    /// The most samples of one publisher that can be in use at once, given the
+    /// queue depths of the subscribers it really has: each one's queue and
+    /// borrowed samples, the history, the publisher's loans.
+    pub fn samples_in_flight(&self, subscriber_buffers: impl IntoIterator<Item = usize>) -> usize {
+        subscriber_buffers
+            .into_iter()
+            .map(|buffer| buffer.clamp(1, self.service_buffer()) + SUBSCRIBER_MAX_BORROWED)
+            .sum::<usize>()
+            .saturating_add(self.qos.history)
+            .saturating_add(PUBLISHER_MAX_LOANED)
+    }
+}
+
+/// The spec of the stack topic named `name` (one of [`names`]'s, with its robot),
+/// or `None` for a name that is none of them.
+pub fn spec_of(name: &str) -> Option<TopicSpec> {
+    use TopicKind as K;
+    let (kind, robot) = parse(name)?;
+    Some(match kind {
+        K::Scan => names::SCAN.of(robot).spec(),
+        K::LeaderDetection => names::LEADER_DETECTION.of(robot).spec(),
+        K::Base => names::BASE.of(robot).spec(),
+        K::Cmd => names::CMD.of(robot).spec(),
+        K::Pose => names::POSE.of(robot).spec(),
+        K::LeaderEstimate => names::LEADER_ESTIMATE.of(robot).spec(),
+        K::LeaderTrack => names::LEADER_TRACK.of(robot).spec(),
+        K::Reference => names::REFERENCE.of(robot).spec(),
+        K::ControlStatus => names::CONTROL_STATUS.of(robot).spec(),
+        K::Clock => names::CLOCK.name().spec(),
+        K::Truth => names::TRUTH.name().spec(),
+        K::FleetPose => names::FLEET_POSE.of(robot).spec(),
+        K::FleetReference => names::FLEET_REFERENCE.name().spec(),
+    })
+}
+
 /// The stack's topics by kind, for tools that take a topic by its name (the
 /// bridge's allow-lists): one variant per constant of [`names`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -242,8 +354,10 @@ pub fn parse(name: &str) -> Option<(TopicKind, &str)> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::msg::Message;
 
     struct Dummy;
     const SCAN: RobotTopic<Dummy> = RobotTopic::new("scan");
@@ -277,6 +391,39 @@ mod tests {
         ] {
             assert_eq!(parse(bad), None, "{bad:?}");
         }
+    }
+
+    #[test]
+    fn specs_carry_the_type_and_the_payload_size() {
+        let scan = spec_of("f1/scan").unwrap();
+        assert_eq!(scan.name, "f1/scan");
+        assert_eq!(scan.type_name, crate::msg::LaserScan::TYPE_NAME);
+        assert_eq!(
+            scan.payload_size,
+            std::mem::size_of::<crate::msg::LaserScan>()
+        );
+        assert_eq!(spec_of("fleet/r2/pose").unwrap().name, "fleet/r2/pose");
+        assert_eq!(spec_of("f1/bass"), None);
+    }
+
+    #[test]
+    fn a_publisher_segment_holds_every_subscriber_queue() {
+        let spec = TopicSpec {
+            name: "t".into(),
+            type_name: "T",
+            qos: Qos::DEFAULT,
+            payload_size: 100,
+            payload_align: 8,
+        };
+        assert_eq!(spec.chunk_bytes(), 64 + 104);
+        // 16 subscribers × (64 + 2) + 0 + 2 = 1058 chunks.
+        assert_eq!(
+            spec.publisher_segment_bytes(),
+            (1058u64 * 168).div_ceil(4096) * 4096
+        );
+        // Two real subscribers with queues of 8 and 64 (100 is capped at 64).
+        assert_eq!(spec.samples_in_flight([8, 64]), 10 + 66 + 2);
+        assert_eq!(spec.samples_in_flight([100]), 66 + 2);
     }
 
     #[test]

@@ -49,6 +49,10 @@ enum Command {
         file: PathBuf,
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Also print the topic graph: per domain and topic, who publishes and
+        /// who subscribes.
+        #[arg(long)]
+        graph: bool,
     },
     /// Run one process of a stack (what `launch` does for each child).
     Node(node::NodeArgs),
@@ -104,17 +108,8 @@ fn main() -> ExitCode {
             }
             // First with the path as given, so errors name the file as the
             // user wrote it.
-            match manifest::load(&file, &sets, &registry::kind_specs()) {
-                Ok(m) => {
-                    if let Err(e) = registry::check_stack(&m) {
-                        eprintln!("echelon: {}: {e:#}", file.display());
-                        return ExitCode::from(EXIT_BAD_INPUT);
-                    }
-                }
-                Err(e) => {
-                    eprintln!("echelon: {e}");
-                    return ExitCode::from(EXIT_BAD_INPUT);
-                }
+            if let Err(code) = load_checked(&file, &sets) {
+                return code;
             }
             // Children get the resolved manifest as a file elsewhere: resolve
             // its paths against an absolute root first.
@@ -131,52 +126,67 @@ fn main() -> ExitCode {
             };
             let mut manifest = manifest;
             let recording = echelon::recording::plan(&mut manifest, record.as_deref());
+            if let Some(path) = &recording
+                && let Err(e) = check_record_path(path)
+            {
+                eprintln!("echelon: cannot record to {}: {e}", path.display());
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+            // Again as it will run: `--record` may have added a recorder.
+            if let Err(e) = registry::check_stack(&manifest) {
+                eprintln!("echelon: {e}");
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
             exit(launch(&manifest, domain, grace_ms, recording.as_deref()))
         }
-        Command::Check { file, sets } => {
-            match manifest::load(&file, &sets, &registry::kind_specs()) {
-                Ok(m) => {
-                    if let Err(e) = registry::check_stack(&m) {
-                        eprintln!("echelon: {}: {e:#}", file.display());
-                        return ExitCode::from(EXIT_BAD_INPUT);
-                    }
-                    match echelon::flexibility::path_warning(&m) {
-                        Ok(Some(warning)) => {
-                            eprintln!("echelon: warning: {}: {warning}", file.display())
-                        }
-                        Ok(None) => {}
-                        Err(e) => eprintln!(
-                            "echelon: warning: {}: flexibility not checked: {e:#}",
-                            file.display()
-                        ),
-                    }
-                    // Chapter 4: (4.10), (4.13), k_αo per leader_follower controller.
-                    for (process, report) in echelon::chapter4::conditions(&m) {
-                        for line in report.lines() {
-                            println!("{process}: {line}");
-                        }
-                        for warning in report.warnings() {
-                            eprintln!("echelon: warning: {}: {process}: {warning}", file.display());
-                        }
-                    }
-                    println!(
-                        "{}: ok: stack {:?}, {} process(es) in start order: {}",
-                        file.display(),
-                        m.name,
-                        m.processes.len(),
-                        m.processes
-                            .iter()
-                            .map(|p| p.name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    );
-                    ExitCode::SUCCESS
+        Command::Check { file, sets, graph } => {
+            let m = match load_checked(&file, &sets) {
+                Ok(m) => m,
+                Err(code) => return code,
+            };
+            match echelon::flexibility::path_warning(&m) {
+                Ok(Some(warning)) => {
+                    eprintln!("echelon: warning: {}: {warning}", file.display())
                 }
-                Err(e) => {
-                    eprintln!("echelon: {e}");
-                    ExitCode::from(EXIT_BAD_INPUT)
+                Ok(None) => {}
+                Err(e) => eprintln!(
+                    "echelon: warning: {}: flexibility not checked: {}",
+                    file.display(),
+                    manifest::chain_text(&e)
+                ),
+            }
+            // Chapter 4: (4.10), (4.13), k_αo per leader_follower controller.
+            for (process, report) in echelon::chapter4::conditions(&m) {
+                for line in report.lines() {
+                    println!("{process}: {line}");
+                }
+                for warning in report.warnings() {
+                    eprintln!("echelon: warning: {}: {process}: {warning}", file.display());
                 }
             }
+            let nodes = match registry::stack_nodes(&m) {
+                Ok(nodes) => nodes,
+                Err(e) => {
+                    eprintln!("echelon: {e}");
+                    return ExitCode::from(EXIT_BAD_INPUT);
+                }
+            };
+            if graph {
+                print!("{}", manifest::stack::graph_text(&nodes));
+            }
+            println!(
+                "{}: ok: stack {:?}, {} process(es) in start order: {}; shared memory: about {:.1} MiB",
+                file.display(),
+                m.name,
+                m.processes.len(),
+                m.processes
+                    .iter()
+                    .map(|p| p.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                manifest::stack::shared_memory_bytes(&nodes) as f64 / (1024.0 * 1024.0)
+            );
+            ExitCode::SUCCESS
         }
         Command::Node(args) => exit(node::run(args)),
         Command::Topics(args) => exit(introspect::topics(args)),
@@ -204,6 +214,50 @@ fn main() -> ExitCode {
         }
         Command::Report { run, json, plots } => exit(report(&run, json, plots.as_deref())),
     }
+}
+
+/// Loads `file` with `sets` and checks the stack as a whole (`registry::check_stack`),
+/// printing its warnings; on an error, prints it and gives the exit code.
+fn load_checked(file: &std::path::Path, sets: &[String]) -> Result<manifest::Manifest, ExitCode> {
+    let refuse = |e: &manifest::ManifestError| {
+        eprintln!("echelon: {e}");
+        ExitCode::from(EXIT_BAD_INPUT)
+    };
+    let m = manifest::load(file, sets, &registry::kind_specs()).map_err(|e| refuse(&e))?;
+    let warnings = registry::check_stack(&m).map_err(|e| refuse(&e))?;
+    for warning in warnings {
+        eprintln!("echelon: warning: {warning}");
+    }
+    Ok(m)
+}
+
+/// The recording's path (`--record`, the recorder's `path`, or `runs/…`) must
+/// be a file that can be created: not a directory or a device, below a
+/// directory (the recorder creates the missing ones, as it does `runs/`), not
+/// below a file. Checked before anything starts: a recorder that cannot open
+/// its file fails only once the stack is up.
+fn check_record_path(path: &std::path::Path) -> Result<()> {
+    if let Ok(metadata) = std::fs::metadata(path) {
+        anyhow::ensure!(
+            metadata.is_file(),
+            "it is {} (give the path of a file to record to, e.g. {}/run.mcap)",
+            if metadata.is_dir() {
+                "a directory"
+            } else {
+                "not a regular file"
+            },
+            path.display()
+        );
+    }
+    let mut parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    while let Some(dir) = parent {
+        match std::fs::metadata(dir) {
+            Ok(metadata) if metadata.is_dir() => return Ok(()),
+            Ok(_) => anyhow::bail!("{} is not a directory", dir.display()),
+            Err(_) => parent = dir.parent().filter(|p| !p.as_os_str().is_empty()),
+        }
+    }
+    Ok(())
 }
 
 fn launch(
@@ -249,10 +303,13 @@ fn summarise(path: &std::path::Path) {
                     path.display(),
                     dir.display()
                 ),
-                Err(e) => eprintln!("echelon: could not write the figures: {e:#}"),
+                Err(e) => eprintln!(
+                    "echelon: could not write the figures: {}",
+                    manifest::chain_text(&e)
+                ),
             }
         }
-        Err(e) => eprintln!("echelon: no report: {e:#}"),
+        Err(e) => eprintln!("echelon: no report: {}", manifest::chain_text(&e)),
     }
 }
 
@@ -276,7 +333,7 @@ fn exit(result: Result<()>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("echelon: {e:#}");
+            eprintln!("echelon: {}", manifest::chain_text(&e));
             ExitCode::FAILURE
         }
     }

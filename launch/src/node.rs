@@ -143,7 +143,7 @@ fn load_params(args: &NodeArgs) -> Result<toml::Table> {
     let mut params = toml::Table::new();
     if let Some(path) = &args.params_file {
         let text =
-            std::fs::read_to_string(path).with_context(|| format!("read {}", path.display()))?;
+            interfaces::user_file::read_text(path, interfaces::user_file::MAX_USER_FILE_BYTES)?;
         params = toml::from_str(&text).with_context(|| format!("parse {}", path.display()))?;
     }
     let inline: toml::Table =

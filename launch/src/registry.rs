@@ -2,12 +2,23 @@
 //! `kind = "…"`. Every process of a stack is this one binary started as
 //! `echelon node KIND`, so all of them are built against the same iceoryx2 and
 //! the same message layouts, by construction.
+//!
+//! Each kind also says what `echelon check` needs to know of it before
+//! anything runs: what its process needs of the rest of the stack
+//! (`check_stack`), and the topics it opens and how it needs each input
+//! (`ports`), from which the stack's topic graph is checked
+//! (`crate::manifest::stack`).
 
 use anyhow::Context;
+use interfaces::msg::GroundTruth;
 use interfaces::runtime::{LoopExit, Runtime};
+use interfaces::topic::{TopicName, names};
 use serde::de::DeserializeOwned;
 
-use crate::manifest::{KindSpec, Manifest, ParamsDeserializer, Process};
+use crate::manifest::stack::{self, BridgeEnds, Need, Ports};
+use crate::manifest::{
+    ErrorKind, KindSpec, Manifest, ManifestError, Mode, ParamsDeserializer, Process,
+};
 
 /// A node's parameters: deserialized with unknown keys rejected, then checked
 /// for values that cannot run.
@@ -110,7 +121,54 @@ pub struct NodeKind {
     /// Checks what this process needs of the whole stack (files it reads,
     /// robots it names), for `echelon check` and before `launch` starts
     /// anything. `None`: nothing beyond its parameters.
-    pub check_stack: Option<fn(&Manifest, &Process) -> anyhow::Result<()>>,
+    pub check_stack: Option<StackCheck>,
+    /// The topics a process of this kind opens for its params and robot, and
+    /// how it needs each input: the declaration the stack's topic graph is
+    /// checked on (`crate::manifest::stack`), kept here, with the kind, and
+    /// held to what the processes really open by a test that compares it with
+    /// the live graph of running stacks (`tests/check.rs`).
+    pub ports: fn(&Manifest, &Process) -> Result<Ports, StackIssue>,
+}
+
+/// A kind's check of what its process needs of the rest of the stack.
+pub type StackCheck = fn(&Manifest, &Process) -> Result<(), StackIssue>;
+
+/// A process's need of the rest of the stack that is not met, and the manifest
+/// key to blame (`None`: the process's own table).
+#[derive(Debug)]
+pub struct StackIssue {
+    pub key: Option<Vec<String>>,
+    pub error: anyhow::Error,
+}
+
+impl From<anyhow::Error> for StackIssue {
+    fn from(error: anyhow::Error) -> Self {
+        StackIssue { key: None, error }
+    }
+}
+
+/// A [`StackIssue`] at the manifest key `key`.
+fn at(key: &[&str], error: impl Into<anyhow::Error>) -> StackIssue {
+    StackIssue {
+        key: Some(key.iter().map(|s| (*s).to_owned()).collect()),
+        error: error.into(),
+    }
+}
+
+impl StackIssue {
+    fn into_error(self, manifest: &Manifest, process: &Process) -> ManifestError {
+        let key: Vec<String> = self
+            .key
+            .unwrap_or_else(|| vec!["process".to_owned(), process.name.clone()]);
+        let key: Vec<&str> = key.iter().map(String::as_str).collect();
+        let message = crate::manifest::chain_text(&self.error);
+        let message = if key.get(1).is_some_and(|name| *name == process.name) {
+            message
+        } else {
+            format!("process {}: {message}", process.name)
+        };
+        manifest.error_at(&key, ErrorKind::Stack, message)
+    }
 }
 
 /// What a node is started with, besides its runtime.
@@ -146,6 +204,10 @@ pub const KINDS: &[NodeKind] = &[
             Ok(demo::node::run_ticker(rt, &params)?)
         },
         check_stack: None,
+        ports: |_, process| {
+            let params: demo::TickerParams = parse(&process.params)?;
+            Ok(Ports::new().publish(TopicName::<demo::Stamp>::new(params.output).spec()))
+        },
     },
     NodeKind {
         name: "relay",
@@ -156,6 +218,15 @@ pub const KINDS: &[NodeKind] = &[
             Ok(demo::node::run_relay(rt, &params)?)
         },
         check_stack: None,
+        ports: |_, process| {
+            let params: demo::RelayParams = parse(&process.params)?;
+            Ok(Ports::new()
+                .subscribe(
+                    TopicName::<demo::Stamp>::new(params.input).spec(),
+                    Need::Waits,
+                )
+                .publish(TopicName::<demo::Stamp>::new(params.output).spec()))
+        },
     },
     NodeKind {
         name: "sim",
@@ -170,10 +241,8 @@ pub const KINDS: &[NodeKind] = &[
             let simulation = crate::scenario::simulation(manifest, params)?;
             Ok(sim::node::run(rt, simulation, manifest.duration)?)
         },
-        check_stack: Some(|manifest, process| {
-            let params: sim::params::SimParams = parse(&process.params)?;
-            crate::scenario::simulation(manifest, params).map(|_| ())
-        }),
+        check_stack: Some(check_sim),
+        ports: sim_ports,
     },
     NodeKind {
         name: "estimator",
@@ -184,7 +253,16 @@ pub const KINDS: &[NodeKind] = &[
             let placement = cx.placement()?;
             Ok(estimator::node::run(rt, &params, &placement)?)
         },
-        check_stack: Some(needs_robot),
+        check_stack: Some(needs_leader),
+        ports: |manifest, process| {
+            let (robot, leader) = robot_and_leader(manifest, process)?;
+            Ok(Ports::new()
+                .subscribe(names::CLOCK.name().spec(), Need::Waits)
+                .subscribe(names::LEADER_DETECTION.of(robot).spec(), Need::Samples)
+                .subscribe(names::BASE.of(robot).spec(), Need::Waits)
+                .subscribe(names::BASE.of(leader).spec(), Need::Waits)
+                .publish(names::LEADER_ESTIMATE.of(robot).spec()))
+        },
     },
     NodeKind {
         name: "reconstructor",
@@ -196,6 +274,13 @@ pub const KINDS: &[NodeKind] = &[
             Ok(reconstructor::node::run(rt, &params, &placement)?)
         },
         check_stack: Some(needs_robot),
+        ports: |_, process| {
+            let robot = robot_of(process)?;
+            Ok(Ports::new()
+                .subscribe(names::LEADER_ESTIMATE.of(robot).spec(), Need::Waits)
+                .subscribe(names::BASE.of(robot).spec(), Need::Waits)
+                .publish(names::LEADER_TRACK.of(robot).spec()))
+        },
     },
     NodeKind {
         name: "reference",
@@ -206,7 +291,14 @@ pub const KINDS: &[NodeKind] = &[
             let placement = cx.placement()?;
             Ok(reference::node::run(rt, &params, &placement)?)
         },
-        check_stack: Some(needs_robot),
+        check_stack: Some(needs_leader),
+        ports: |manifest, process| {
+            let (robot, leader) = robot_and_leader(manifest, process)?;
+            Ok(Ports::new()
+                .subscribe(names::LEADER_TRACK.of(robot).spec(), Need::Waits)
+                .subscribe(names::BASE.of(leader).spec(), Need::Waits)
+                .publish(names::REFERENCE.of(robot).spec()))
+        },
     },
     NodeKind {
         name: "controller",
@@ -229,9 +321,16 @@ pub const KINDS: &[NodeKind] = &[
             Ok(controller::run(rt, &params, &placement)?)
         },
         check_stack: Some(|manifest, process| {
-            crate::chapter4::check_controller(manifest, process)?;
-            crate::scenario::check_virtual_structure(manifest, process)
+            crate::chapter4::check_controller(manifest, process)
+                .map_err(|e| at(&["process", &process.name, "params"], e))?;
+            crate::scenario::check_virtual_structure(manifest, process).map_err(|e| {
+                at(
+                    &["process", &process.name, "params", "virtual_structure"],
+                    e,
+                )
+            })
         }),
+        ports: controller_ports,
     },
     NodeKind {
         name: "virtual_leader",
@@ -242,6 +341,11 @@ pub const KINDS: &[NodeKind] = &[
             Ok(virtual_leader::node::run(rt, &params)?)
         },
         check_stack: None,
+        ports: |_, _| {
+            Ok(Ports::new()
+                .subscribe(names::CLOCK.name().spec(), Need::Waits)
+                .publish(names::FLEET_REFERENCE.name().spec()))
+        },
     },
     NodeKind {
         name: "recorder",
@@ -254,18 +358,24 @@ pub const KINDS: &[NodeKind] = &[
                 .as_ref()
                 .context("the recorder needs the stack's manifest (--manifest)")?;
             let setup = crate::scenario::recording_setup(manifest)?;
-            let names: Vec<&String> = manifest.robots.keys().collect();
-            let mut topics = recorder::TopicList::stack(&names);
-            if manifest
-                .processes
-                .iter()
-                .any(|p| p.kind == "virtual_leader")
-            {
-                topics.push(recorder::RecordedTopic::FleetReference);
-            }
-            Ok(recorder::node::run(rt, &params, setup, &topics)?)
+            Ok(recorder::node::run(
+                rt,
+                &params,
+                setup,
+                &recorded_topics(manifest),
+            )?)
         },
         check_stack: None,
+        ports: |manifest, process| {
+            let params: recorder::RecorderParams = parse(&process.params)?;
+            let mut ports = Ports::new().publish(names::RECORDER_PROGRESS.name().spec());
+            for (name, _) in recorded_topics(manifest).by_name() {
+                let spec = interfaces::topic::spec_of(&name)
+                    .with_context(|| format!("the recorder records `{name}`, no stack topic"))?;
+                ports = ports.subscribe_buffered(spec, Need::Observes, params.subscriber_buffer);
+            }
+            Ok(ports)
+        },
     },
     NodeKind {
         name: "hokuyo",
@@ -289,7 +399,8 @@ pub const KINDS: &[NodeKind] = &[
             }
             Ok(hokuyo::node::run(rt, &params, robot)?)
         },
-        check_stack: None,
+        check_stack: Some(|_, process| robot_of(process).map(|_| ())),
+        ports: |_, process| Ok(Ports::new().publish(names::SCAN.of(robot_of(process)?).spec())),
     },
     NodeKind {
         name: "pioneer",
@@ -308,6 +419,12 @@ pub const KINDS: &[NodeKind] = &[
             Ok(pioneer::node::run(rt, &params, robot, limits)?)
         },
         check_stack: Some(needs_robot),
+        ports: |_, process| {
+            let robot = robot_of(process)?;
+            Ok(Ports::new()
+                .subscribe(names::CMD.of(robot).spec(), Need::Samples)
+                .publish(names::BASE.of(robot).spec()))
+        },
     },
     NodeKind {
         name: "bridge",
@@ -317,7 +434,15 @@ pub const KINDS: &[NodeKind] = &[
             let params: bridge::BridgeParams = parse(&cx.params)?;
             Ok(bridge::node::run(rt, &params)?)
         },
-        check_stack: None,
+        check_stack: Some(|_, process| {
+            let params: bridge::BridgeParams = parse(&process.params)?;
+            if let Some(path) = &params.zenoh_config {
+                interfaces::user_file::check(path, interfaces::user_file::MAX_USER_FILE_BYTES)
+                    .map_err(|e| at(&["process", &process.name, "params", "zenoh_config"], e))?;
+            }
+            Ok(())
+        }),
+        ports: bridge_ports,
     },
     NodeKind {
         name: "clock",
@@ -328,6 +453,7 @@ pub const KINDS: &[NodeKind] = &[
             Ok(clock::node::run(rt, &params)?)
         },
         check_stack: None,
+        ports: |_, _| Ok(Ports::new().publish(names::CLOCK.name().spec())),
     },
     NodeKind {
         name: "odometry",
@@ -342,6 +468,12 @@ pub const KINDS: &[NodeKind] = &[
             Ok(odometry::node::run(rt, robot)?)
         },
         check_stack: Some(needs_robot),
+        ports: |_, process| {
+            let robot = robot_of(process)?;
+            Ok(Ports::new()
+                .subscribe(names::BASE.of(robot).spec(), Need::Waits)
+                .publish(names::POSE.of(robot).spec()))
+        },
     },
     NodeKind {
         name: "zed",
@@ -360,18 +492,26 @@ pub const KINDS: &[NodeKind] = &[
         },
         check_stack: Some(|manifest, process| {
             let params: zed::params::ZedParams = parse(&process.params)?;
-            let camera = crate::scenario::camera(Some(manifest), process.robot.as_deref())?;
-            process
-                .robot
-                .as_deref()
-                .context("the zed adapter runs for a robot: give the process `robot = \"…\"`")?;
-            params.config(camera)?;
-            anyhow::ensure!(
-                manifest.mode == crate::manifest::Mode::Realtime,
-                "the zed adapter runs in real-time stacks only (a camera cannot be lockstepped)"
-            );
+            let robot = robot_of(process)?;
+            let camera = crate::scenario::camera(Some(manifest), Some(robot))
+                .map_err(|e| at(&["robots", robot, "urdf"], e))?;
+            params
+                .config(camera)
+                .map_err(|e| at(&["process", &process.name, "params"], e))?;
+            if manifest.mode != Mode::Realtime {
+                return Err(at(
+                    &["mode"],
+                    anyhow::anyhow!(
+                        "process {}: the zed adapter runs in real-time stacks only (a camera cannot be lockstepped)",
+                        process.name
+                    ),
+                ));
+            }
             Ok(())
         }),
+        ports: |_, process| {
+            Ok(Ports::new().publish(names::LEADER_DETECTION.of(robot_of(process)?).spec()))
+        },
     },
     NodeKind {
         name: "latency_probe",
@@ -381,7 +521,20 @@ pub const KINDS: &[NodeKind] = &[
             let params: crate::bench_latency::ProbeParams = parse(&cx.params)?;
             crate::bench_latency::run_probe(rt, &params, &cx.placement()?)
         },
-        check_stack: Some(needs_robot),
+        check_stack: Some(needs_leader),
+        ports: |manifest, process| {
+            let (robot, leader) = robot_and_leader(manifest, process)?;
+            Ok(Ports::new()
+                .publish(names::LEADER_DETECTION.of(robot).spec())
+                .publish(names::BASE.of(robot).spec())
+                .publish(names::BASE.of(leader).spec())
+                .publish(names::SCAN.of(robot).spec())
+                .publish(names::CLOCK.name().spec())
+                .subscribe(names::LEADER_ESTIMATE.of(robot).spec(), Need::Observes)
+                .subscribe(names::LEADER_TRACK.of(robot).spec(), Need::Observes)
+                .subscribe(names::REFERENCE.of(robot).spec(), Need::Observes)
+                .subscribe(names::CMD.of(robot).spec(), Need::Observes))
+        },
     },
 ];
 
@@ -396,19 +549,331 @@ impl NodeParams for NoParams {
     }
 }
 
-/// A node that runs for one robot of the stack.
-fn needs_robot(manifest: &Manifest, process: &Process) -> anyhow::Result<()> {
-    crate::scenario::placement(manifest, process.robot.as_deref()).map(|_| ())
+/// A node that runs for one robot of the stack: its robot and the URDFs of it
+/// and its leader.
+fn needs_robot(manifest: &Manifest, process: &Process) -> Result<(), StackIssue> {
+    let robot = robot_of(process)?;
+    crate::scenario::placement(manifest, Some(robot))
+        .map_err(|e| urdf_issue(manifest, robot, e))?;
+    Ok(())
 }
 
-/// Runs every process's stack check; the first failure, named by process.
-pub fn check_stack(manifest: &Manifest) -> anyhow::Result<()> {
-    for process in &manifest.processes {
-        if let Some(check) = find(&process.kind).and_then(|k| k.check_stack) {
-            check(manifest, process).with_context(|| format!("process {}", process.name))?;
+/// A node that runs for a follower: [`needs_robot`], and the robot has a leader.
+fn needs_leader(manifest: &Manifest, process: &Process) -> Result<(), StackIssue> {
+    robot_and_leader(manifest, process)?;
+    needs_robot(manifest, process)
+}
+
+/// The process's robot, or why it needs one.
+fn robot_of(process: &Process) -> Result<&str, StackIssue> {
+    process.robot.as_deref().ok_or_else(|| {
+        anyhow::anyhow!(
+            "a `{}` process runs for a robot: give it `robot = \"…\"`",
+            process.kind
+        )
+        .into()
+    })
+}
+
+/// The process's robot and that robot's leader.
+fn robot_and_leader<'m>(
+    manifest: &'m Manifest,
+    process: &'m Process,
+) -> Result<(&'m str, &'m str), StackIssue> {
+    let robot = robot_of(process)?;
+    let leader = manifest
+        .robots
+        .get(robot)
+        .and_then(|r| r.leader.as_deref())
+        .ok_or_else(|| {
+            at(
+                &["robots", robot],
+                anyhow::anyhow!(
+                    "process {}: a `{}` follows its robot's leader, and robot {robot} has none (give it `leader = \"…\"`)",
+                    process.name,
+                    process.kind
+                ),
+            )
+        })?;
+    Ok((robot, leader))
+}
+
+/// A URDF that could not be used, at the `urdf` of the robot whose file it is
+/// (the robot itself or its leader).
+fn urdf_issue(manifest: &Manifest, robot: &str, error: anyhow::Error) -> StackIssue {
+    let culprit = error
+        .downcast_ref::<sim::robot::RobotError>()
+        .map(|e| match e {
+            sim::robot::RobotError::Io { path, .. }
+            | sim::robot::RobotError::Xml { path, .. }
+            | sim::robot::RobotError::Urdf { path, .. }
+            | sim::robot::RobotError::Invalid { path, .. } => path,
+        })
+        .and_then(|path| {
+            manifest
+                .robots
+                .iter()
+                .find(|(_, r)| r.urdf.as_deref() == Some(path.as_path()))
+        })
+        .map_or(robot, |(name, _)| name.as_str());
+    at(&["robots", culprit, "urdf"], error)
+}
+
+/// The simulator: at most as many robots as its ground truth holds (checked
+/// before any URDF is read, so a thousand robots are refused at once), a
+/// simulation that can be set up, and in lockstep no restart (see below).
+fn check_sim(manifest: &Manifest, process: &Process) -> Result<(), StackIssue> {
+    if manifest.robots.len() > GroundTruth::MAX_ROBOTS {
+        return Err(at(
+            &["robots"],
+            anyhow::anyhow!(
+                "{} robots: the simulator holds at most {} (its ground-truth message has room for that many)",
+                manifest.robots.len(),
+                GroundTruth::MAX_ROBOTS
+            ),
+        ));
+    }
+    // A restarted simulator starts its world again at t = 0 from the start
+    // poses: the world it had (poses, noise streams) cannot be restored. In
+    // lockstep every stage then discards the "old" stamps and each step waits
+    // out the command deadline (a Table 5.1 run would take some 80 minutes);
+    // a dead simulator ends the stack instead (the supervisor stops it with
+    // exit 1, the recording finished).
+    if manifest.mode == Mode::Lockstep {
+        if process.restart != crate::manifest::RestartPolicy::Never {
+            return Err(at(
+                &["process", &process.name, "restart"],
+                anyhow::anyhow!(
+                    "a lockstep simulator cannot be restarted: it would start its world again at t = 0, which the rest of the stack discards as old, so every step would wait out its deadline; a dead simulator ends the stack instead (remove `restart`)"
+                ),
+            ));
+        }
+        if !process.required {
+            return Err(at(
+                &["process", &process.name, "required"],
+                anyhow::anyhow!(
+                    "a lockstep simulator is required: without it stack time stands still and the stack never ends (remove `required = false`)"
+                ),
+            ));
         }
     }
-    Ok(())
+    let params: sim::params::SimParams = parse(&process.params)?;
+    crate::scenario::simulation(manifest, params)
+        .map(|_| ())
+        .map_err(|e| sim_issue(manifest, process, e))
+}
+
+/// A simulation that cannot be set up, at the manifest key it comes from.
+fn sim_issue(manifest: &Manifest, process: &Process, error: anyhow::Error) -> StackIssue {
+    use sim::simulation::SetupError as E;
+    if error.downcast_ref::<sim::world::WorldError>().is_some() {
+        return at(&["world"], error);
+    }
+    if error.downcast_ref::<sim::robot::RobotError>().is_some() {
+        return urdf_issue(manifest, "", error);
+    }
+    let key: Vec<String> = match error.downcast_ref::<E>() {
+        Some(E::StartsInObstacle { robot, .. }) => {
+            vec!["robots".into(), robot.clone(), "start".into()]
+        }
+        Some(E::StartsOverlapping(_, second)) => {
+            vec!["robots".into(), second.clone(), "start".into()]
+        }
+        Some(E::UnknownLeader { robot, .. }) => {
+            vec!["robots".into(), robot.clone(), "leader".into()]
+        }
+        Some(E::TooManyBeams(robot)) => vec!["robots".into(), robot.clone(), "urdf".into()],
+        Some(E::TooManyRobots(_)) => vec!["robots".into()],
+        Some(E::UnknownRobot(_) | E::Params(_)) | None => {
+            vec!["process".into(), process.name.clone(), "params".into()]
+        }
+    };
+    let key: Vec<&str> = key.iter().map(String::as_str).collect();
+    at(&key, error)
+}
+
+/// The simulator's ports: each robot's sensors as its URDF has them, its
+/// base and pose, the truth and the tick; the commands of the robots it
+/// waits for in lockstep.
+fn sim_ports(manifest: &Manifest, process: &Process) -> Result<Ports, StackIssue> {
+    let params: sim::params::SimParams = parse(&process.params)?;
+    let mut ports = Ports {
+        steps_lockstep: true,
+        ..Ports::new()
+    };
+    for (name, robot) in &manifest.robots {
+        let urdf = robot.urdf.as_ref().ok_or_else(|| {
+            at(
+                &["robots", name],
+                anyhow::anyhow!("robot {name}: the simulator needs its `urdf`"),
+            )
+        })?;
+        let model =
+            sim::robot::load_robot(urdf).map_err(|e| urdf_issue(manifest, name, e.into()))?;
+        if model.laser.is_some() {
+            ports = ports.publish(names::SCAN.of(name).spec());
+        }
+        if model.camera.is_some() {
+            ports = ports.publish(names::LEADER_DETECTION.of(name).spec());
+        }
+        let controlled = params
+            .controlled
+            .as_ref()
+            .is_none_or(|list| list.contains(name));
+        ports = ports
+            .publish(names::BASE.of(name).spec())
+            .publish(names::POSE.of(name).spec())
+            .subscribe(
+                names::CMD.of(name).spec(),
+                if controlled {
+                    Need::Waits
+                } else {
+                    Need::Observes
+                },
+            );
+    }
+    Ok(ports
+        .subscribe(names::RECORDER_PROGRESS.name().spec(), Need::Observes)
+        .publish(names::TRUTH.name().spec())
+        .publish(names::CLOCK.name().spec()))
+}
+
+/// A controller's ports, by its strategy.
+fn controller_ports(_: &Manifest, process: &Process) -> Result<Ports, StackIssue> {
+    use controller::StrategyKind as S;
+    let params: controller::ControllerParams = parse(&process.params)?;
+    let robot = robot_of(process)?;
+    let ports = match params.strategy {
+        S::Flexible => Ports::new()
+            .subscribe(names::REFERENCE.of(robot).spec(), Need::Waits)
+            .subscribe(names::LEADER_ESTIMATE.of(robot).spec(), Need::Waits)
+            .subscribe(names::SCAN.of(robot).spec(), Need::Waits)
+            .subscribe(names::BASE.of(robot).spec(), Need::Waits),
+        S::Path => Ports::new()
+            .subscribe(names::CLOCK.name().spec(), Need::Waits)
+            .subscribe(names::POSE.of(robot).spec(), Need::Waits)
+            .subscribe(names::SCAN.of(robot).spec(), Need::Waits),
+        S::LeaderFollower => Ports::new()
+            .subscribe(names::CLOCK.name().spec(), Need::Waits)
+            .subscribe(names::BASE.of(robot).spec(), Need::Waits)
+            .subscribe(names::SCAN.of(robot).spec(), Need::Waits)
+            .subscribe(names::LEADER_DETECTION.of(robot).spec(), Need::Samples),
+        S::VirtualStructure => {
+            let formation = params
+                .virtual_structure
+                .as_ref()
+                .context("a virtual_structure controller needs its [virtual_structure] table")?
+                .formation()
+                .map_err(|e| {
+                    at(
+                        &["process", &process.name, "params", "virtual_structure"],
+                        e,
+                    )
+                })?;
+            let mut ports = Ports::new()
+                .subscribe(names::CLOCK.name().spec(), Need::Waits)
+                .subscribe(names::POSE.of(robot).spec(), Need::Waits)
+                .subscribe(names::FLEET_REFERENCE.name().spec(), Need::Waits)
+                .subscribe(names::SCAN.of(robot).spec(), Need::Waits);
+            // A neighbour without a publisher is not waited for, only stale.
+            for other in formation.robots.iter().filter(|r| *r != robot) {
+                ports = ports.subscribe(names::FLEET_POSE.of(other).spec(), Need::Samples);
+            }
+            ports.publish(names::FLEET_POSE.of(robot).spec())
+        }
+    };
+    Ok(ports
+        .publish(names::CONTROL_STATUS.of(robot).spec())
+        .publish(names::CMD.of(robot).spec()))
+}
+
+/// A bridge's ports: its status, the tick it reads its drills' time from, and
+/// what it carries (see [`BridgeEnds`]).
+fn bridge_ports(_: &Manifest, process: &Process) -> Result<Ports, StackIssue> {
+    let params: bridge::BridgeParams = parse(&process.params)?;
+    let spec = |topic: &str| {
+        interfaces::topic::spec_of(topic)
+            .with_context(|| format!("`{topic}` is not a topic of the stack"))
+    };
+    let mut ends = BridgeEnds {
+        name: params.name.clone(),
+        ..BridgeEnds::default()
+    };
+    for topic in &params.export {
+        ends.exports.push(spec(topic)?);
+    }
+    for import in &params.import {
+        for topic in &import.topics {
+            ends.imports.push((import.from.clone(), spec(topic)?));
+        }
+    }
+    Ok(Ports {
+        bridge: Some(ends),
+        // The tick is polled with a queue of 16 (its drills run on stack time).
+        ..Ports::new()
+            .subscribe_buffered(names::CLOCK.name().spec(), Need::Observes, 16)
+            .publish(names::BRIDGE_STATUS.of(&params.name).spec())
+    })
+}
+
+/// What the recorder of `manifest` records: every robot's topics, the tick and
+/// the truth, and the virtual leader's reference if one runs.
+fn recorded_topics(manifest: &Manifest) -> recorder::TopicList {
+    let names: Vec<&String> = manifest.robots.keys().collect();
+    let mut topics = recorder::TopicList::stack(&names);
+    if manifest
+        .processes
+        .iter()
+        .any(|p| p.kind == "virtual_leader")
+    {
+        topics.push(recorder::RecordedTopic::FleetReference);
+    }
+    topics
+}
+
+/// Every process as the topic graph sees it, in start order.
+pub fn stack_nodes(manifest: &Manifest) -> Result<Vec<stack::Node<'_>>, ManifestError> {
+    let mut nodes = Vec::with_capacity(manifest.processes.len());
+    for process in &manifest.processes {
+        let kind = find(&process.kind).ok_or_else(|| {
+            manifest.error_at(
+                &["process", &process.name, "kind"],
+                ErrorKind::UnknownKind,
+                format!("unknown node kind `{}`", process.kind),
+            )
+        })?;
+        let ports = (kind.ports)(manifest, process).map_err(|i| i.into_error(manifest, process))?;
+        nodes.push(stack::Node {
+            process: &process.name,
+            domain: process.domain.as_deref(),
+            ports,
+        });
+    }
+    Ok(nodes)
+}
+
+/// Everything `check` and `launch` verify beyond the manifest itself, fastest
+/// first: each process's needs of the stack, the topic graph (lockstep can
+/// step, inputs have producers, limits hold), the shared memory it needs
+/// against what `/dev/shm` has free. The warnings, or the first error.
+pub fn check_stack(manifest: &Manifest) -> Result<Vec<ManifestError>, ManifestError> {
+    for process in &manifest.processes {
+        if let Some(check) = find(&process.kind).and_then(|k| k.check_stack) {
+            check(manifest, process).map_err(|issue| issue.into_error(manifest, process))?;
+        }
+    }
+    let nodes = stack_nodes(manifest)?;
+    let warnings = stack::check(manifest, &nodes)?;
+    let needed = stack::shared_memory_bytes(&nodes);
+    let dir = interfaces::runtime::Domain::SHARED_MEMORY_DIR;
+    match interfaces::runtime::Domain::shared_memory_free_bytes() {
+        Ok(free) => stack::check_shared_memory(manifest, needed, free, dir)?,
+        Err(e) => tracing::warn!(
+            "could not tell how much of {dir} is free ({e}): the stack needs about {} KiB",
+            needed / 1024
+        ),
+    }
+    Ok(warnings)
 }
 
 pub fn find(name: &str) -> Option<&'static NodeKind> {

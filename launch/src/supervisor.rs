@@ -8,6 +8,13 @@
 //! the end of its duration, or when an `ends_stack` process finishes; then the
 //! children are stopped in reverse order (SIGINT, a grace period, SIGKILL),
 //! every one is reaped, and the domain's shared memory is removed.
+//!
+//! A required process that fails for good ends the stack with a failure
+//! (exit 1), the others stopped as above, so the recorder still finishes its
+//! file. In lockstep that is what a dead simulator does: it cannot be
+//! restarted (it would start its world again at t = 0, which the rest of the
+//! stack discards as old, and every step would wait out its deadline), so
+//! `check` refuses a restart policy or `required = false` on it.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
@@ -21,7 +28,7 @@ use anyhow::{Context, Result};
 use interfaces::runtime::Domain;
 use interfaces::runtime::readiness::READY_FD_ENV;
 
-use crate::manifest::{Manifest, Process, RestartPolicy};
+use crate::manifest::{Manifest, Process, RestartPolicy, chain_text};
 
 /// The file descriptor number on which a child finds its readiness pipe.
 const READY_FD: i32 = 3;
@@ -168,9 +175,17 @@ impl Stack<'_> {
             match self.start(spec.clone(), 0) {
                 Ok(()) => {}
                 Err(e) if spec.required => {
-                    return Ok(Outcome::Failed(format!("{}: {e:#}", spec.name)));
+                    return Ok(Outcome::Failed(format!(
+                        "{}: {}",
+                        spec.name,
+                        chain_text(&e)
+                    )));
                 }
-                Err(e) => tracing::warn!("optional process {} did not start: {e:#}", spec.name),
+                Err(e) => tracing::warn!(
+                    "optional process {} did not start: {}",
+                    spec.name,
+                    chain_text(&e)
+                ),
             }
         }
         tracing::info!(
@@ -395,16 +410,19 @@ impl Stack<'_> {
             };
             if let Err(e) = self.start(spec.clone(), restarts) {
                 if policy_left {
-                    tracing::warn!("restart of {name} failed: {e:#}; trying again");
+                    tracing::warn!("restart of {name} failed: {}; trying again", chain_text(&e));
                     self.pending.push(Pending {
                         spec,
                         restarts: restarts + 1,
                         at: Instant::now() + Duration::from_millis(200),
                     });
                 } else if required {
-                    return Ok(Some(Outcome::Failed(format!("{name}: {e:#}"))));
+                    return Ok(Some(Outcome::Failed(format!("{name}: {}", chain_text(&e)))));
                 } else {
-                    tracing::warn!("optional process {name} could not be restarted: {e:#}");
+                    tracing::warn!(
+                        "optional process {name} could not be restarted: {}",
+                        chain_text(&e)
+                    );
                 }
             }
         }

@@ -183,3 +183,39 @@ pub fn free_loopback_port() -> u16 {
         .unwrap()
         .port()
 }
+
+/// Waits until the stack in `domain` has run `until_ns` of stack time (its
+/// `sim/clock`), or its launcher has exited; the newest stack time seen.
+pub fn wait_for_stack_time(
+    stack: &mut LaunchedStack,
+    domain: &Domain,
+    until_ns: u64,
+    timeout: Duration,
+) -> u64 {
+    let rt = test_runtime(domain, "stack-time-watcher");
+    let clock = rt
+        .subscribe(&interfaces::topic::names::CLOCK.name())
+        .unwrap();
+    let mut newest = 0;
+    wait_until(timeout, || {
+        let _ = clock.wait_for_wakeup(Duration::from_millis(20));
+        if let Some(tick) = clock.latest().unwrap() {
+            newest = newest.max(tick.header.stamp_ns);
+        }
+        newest >= until_ns || stack.child.try_wait().unwrap().is_some()
+    });
+    newest
+}
+
+/// The pid of `process`, from the launcher's `PROCESS ready (pid N)` line.
+pub fn pid_of(stack: &mut LaunchedStack, process: &str) -> i32 {
+    let marker = format!("{process} ready (pid ");
+    stack
+        .drain_log()
+        .iter()
+        .find_map(|line| {
+            let (_, rest) = line.split_once(&marker)?;
+            rest.split(')').next()?.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no `{marker}N)` line: {:#?}", stack.log))
+}

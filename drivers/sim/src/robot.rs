@@ -72,11 +72,12 @@ const DETECTION_FIELDS: [&str; 5] = [
 /// Why a robot description was rejected.
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
-    #[error("{}: cannot read: {source}", .path.display())]
+    /// Not a readable URDF: missing, not a regular file (a device, a FIFO, a
+    /// directory), too large, not UTF-8 (`interfaces::user_file`).
+    #[error("{}: cannot read: it {}", .path.display(), .error.reason())]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: interfaces::user_file::UserFileError,
     },
     #[error("{}:{line}: malformed XML: {message}", .path.display())]
     Xml {
@@ -135,10 +136,11 @@ pub enum Problem {
 
 /// Reads and validates the URDF at `path`.
 pub fn load_robot(path: &Path) -> Result<RobotModel, RobotError> {
-    let xml = std::fs::read_to_string(path).map_err(|source| RobotError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let xml = interfaces::user_file::read_text(path, interfaces::user_file::MAX_USER_FILE_BYTES)
+        .map_err(|error| RobotError::Io {
+            path: path.to_path_buf(),
+            error,
+        })?;
     parse_robot(path, &xml)
 }
 

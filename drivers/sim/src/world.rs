@@ -86,11 +86,12 @@ pub enum ObstacleShape {
 /// Why a world file was refused.
 #[derive(Debug, Error)]
 pub enum WorldError {
-    #[error("{path}: cannot read the world file: {source}")]
+    /// Not a readable world file: missing, not a regular file (a device, a
+    /// FIFO, a directory), too large, not UTF-8 (`interfaces::user_file`).
+    #[error("{path}: cannot read the world file: it {}", .error.reason())]
     Read {
         path: String,
-        #[source]
-        source: std::io::Error,
+        error: interfaces::user_file::UserFileError,
     },
     /// Not TOML, or not the schema: syntax, unknown keys, wrong types,
     /// missing fields.
@@ -118,7 +119,7 @@ impl WorldError {
     /// The 1-based line the error points at, if known.
     pub fn line(&self) -> Option<usize> {
         match self {
-            WorldError::Read { .. } => None,
+            WorldError::Read { error, .. } => error.line(),
             WorldError::Schema { line, .. } => *line,
             WorldError::Invalid { line, .. } => Some(*line),
         }
@@ -158,9 +159,10 @@ fn element_prefix(element: Option<&str>) -> String {
 
 /// Reads and validates a world file.
 pub fn load_world(path: &Path) -> Result<World, WorldError> {
-    let text = std::fs::read_to_string(path).map_err(|source| WorldError::Read {
+    let text = interfaces::user_file::read_text(path, interfaces::user_file::MAX_USER_FILE_BYTES)
+        .map_err(|error| WorldError::Read {
         path: path.display().to_string(),
-        source,
+        error,
     })?;
     parse_world(path, &text)
 }

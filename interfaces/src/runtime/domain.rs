@@ -106,6 +106,41 @@ impl Domain {
         Ok(config)
     }
 
+    /// Where iceoryx2's shared memory lives (POSIX shared memory on Linux): a
+    /// tmpfs, whose pages are only backed when touched, so a segment larger than
+    /// what is free is created fine and its process dies of SIGBUS later.
+    pub const SHARED_MEMORY_DIR: &str = "/dev/shm";
+
+    /// Overrides what [`Self::shared_memory_free_bytes`] measures, in bytes:
+    /// for tests and drills of a short `/dev/shm` that must not fill the real
+    /// one.
+    pub const SHARED_MEMORY_FREE_ENV: &str = "ECHELON_SHM_FREE_BYTES";
+
+    /// The bytes free for unprivileged use on [`Self::SHARED_MEMORY_DIR`]
+    /// (`statvfs`), or what [`Self::SHARED_MEMORY_FREE_ENV`] says.
+    pub fn shared_memory_free_bytes() -> std::io::Result<u64> {
+        if let Ok(text) = std::env::var(Self::SHARED_MEMORY_FREE_ENV) {
+            return text.trim().parse().map_err(|_| {
+                std::io::Error::other(format!(
+                    "{}={text:?} is not a number of bytes",
+                    Self::SHARED_MEMORY_FREE_ENV
+                ))
+            });
+        }
+        let path = std::ffi::CString::new(Self::SHARED_MEMORY_DIR)
+            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        // SAFETY: statvfs(3) fills the zeroed struct we own from a
+        // NUL-terminated path; nothing is kept.
+        let mut stat: libc::statvfs = unsafe { std::mem::zeroed() };
+        if unsafe { libc::statvfs(path.as_ptr(), &mut stat) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        // The field types differ between targets (u32 on some 32-bit ones).
+        #[allow(clippy::useless_conversion)]
+        let free = u64::from(stat.f_bavail).saturating_mul(u64::from(stat.f_frsize));
+        Ok(free)
+    }
+
     /// Removes what the domain left on this machine once none of its processes
     /// runs: stale resources of dead nodes, then every file under `/dev/shm` and
     /// the iceoryx2 root whose name starts with the prefix (the per-prefix

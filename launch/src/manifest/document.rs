@@ -31,6 +31,18 @@ pub(super) struct Source {
     pub base: usize,
     /// For an included file: the including source and the (local) offset of its `include`.
     pub included_from: Option<(usize, usize)>,
+    /// The offset of each line's first byte, so that locating many offsets (every key of
+    /// the document, for [`super::Locations`]) stays linear in the text.
+    line_starts: Vec<usize>,
+}
+
+impl Source {
+    /// The 1-based line of a local offset.
+    fn line_of(&self, offset: usize) -> usize {
+        self.line_starts
+            .partition_point(|&start| start <= offset)
+            .max(1)
+    }
 }
 
 /// All the texts of one load, in order: the root file, its includes (outermost first), then
@@ -52,11 +64,15 @@ impl Sources {
         let base = self.next_base;
         // One spare offset between sources, so an end-of-text span stays in its own source.
         self.next_base = base + text.len() + 1;
+        let line_starts = std::iter::once(0)
+            .chain(text.match_indices('\n').map(|(at, _)| at + 1))
+            .collect();
         self.list.push(Source {
             label,
             text,
             base,
             included_from,
+            line_starts,
         });
         self.list.len() - 1
     }
@@ -94,20 +110,34 @@ impl Sources {
         let origin = match &source.label {
             SourceLabel::File(file) => Origin::Line {
                 file: file.clone(),
-                line: line_of(&source.text, local),
+                line: source.line_of(local),
             },
             SourceLabel::Set(arg) => Origin::Set(arg.clone()),
         };
         let included_from = source.included_from.and_then(|(from, from_local)| {
-            let includer = self.list.get(from)?;
-            match &includer.label {
-                SourceLabel::File(file) => {
-                    Some((file.clone(), line_of(&includer.text, from_local)))
-                }
-                SourceLabel::Set(_) => None,
+            match self.file_line(from, from_local) {
+                (Some(file), line) => Some((file, line)),
+                (None, _) => None,
             }
         });
         (origin, included_from)
+    }
+
+    /// The file of source `index` (none for a `--set`) and the line of a local offset in it.
+    pub fn file_line(&self, index: usize, local: usize) -> (Option<PathBuf>, usize) {
+        match self.list.get(index) {
+            Some(source) => match &source.label {
+                SourceLabel::File(file) => (Some(file.clone()), source.line_of(local)),
+                SourceLabel::Set(_) => (None, 1),
+            },
+            None => (None, 1),
+        }
+    }
+
+    /// Where a shared offset is, and which `include` line brought its file in (for
+    /// [`super::Locations`]).
+    pub fn location_of(&self, offset: usize) -> (Origin, Option<(PathBuf, usize)>) {
+        self.origin_of(offset)
     }
 
     /// An error at a shared offset.
@@ -161,16 +191,6 @@ impl Sources {
             Some(SourceLabel::Set(_)) | None => PathBuf::new(),
         }
     }
-}
-
-/// 1-based line of a byte offset.
-fn line_of(text: &str, offset: usize) -> usize {
-    let end = offset.min(text.len());
-    text.as_bytes()[..end]
-        .iter()
-        .filter(|&&b| b == b'\n')
-        .count()
-        + 1
 }
 
 /// Parses one file source into a tree with local spans, reporting a syntax error in its file.
@@ -508,9 +528,13 @@ mod tests {
 
     #[test]
     fn lines_are_one_based() {
-        assert_eq!(line_of("a\nb\nc", 0), 1);
-        assert_eq!(line_of("a\nb\nc", 2), 2);
-        assert_eq!(line_of("a\nb\nc", 100), 3);
+        let mut sources = Sources::default();
+        sources.push(SourceLabel::File("m.toml".into()), "a\nb\nc".into(), None);
+        let source = sources.get(0).unwrap();
+        assert_eq!(source.line_of(0), 1);
+        assert_eq!(source.line_of(1), 1, "the newline ends its line");
+        assert_eq!(source.line_of(2), 2);
+        assert_eq!(source.line_of(100), 3);
     }
 
     #[test]

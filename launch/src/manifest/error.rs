@@ -56,6 +56,13 @@ pub enum ErrorKind {
     InvalidParams,
     /// A `--set` argument that is not `KEY=VALUE` with a dotted key.
     BadSet,
+    /// Each part is valid but the stack as a whole cannot run as written: a process's needs
+    /// of the rest of the stack (its robot, its files, the formation), a lockstep stack that
+    /// cannot step, an input that nothing produces.
+    Stack,
+    /// More than a topic, a message or the machine holds: publishers, subscribers or nodes
+    /// of a topic, robots, shared memory.
+    Limit,
 }
 
 impl ErrorKind {
@@ -76,6 +83,8 @@ impl ErrorKind {
             ErrorKind::UnknownRobot => "unknown-robot",
             ErrorKind::InvalidParams => "invalid-params",
             ErrorKind::BadSet => "bad-set",
+            ErrorKind::Stack => "stack",
+            ErrorKind::Limit => "limit",
         }
     }
 }
@@ -92,7 +101,13 @@ impl fmt::Display for ErrorKind {
 /// `key` is the dotted path of the offending key or table (empty for the document itself);
 /// `included_from` is set when the file is an included one, and names the `include` line.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{origin}: {}{message}{}", key_prefix(.key), included_note(.included_from))]
+#[error(
+    "{}: {}{}{}",
+    clip(&.origin.to_string()),
+    key_prefix(.key),
+    clip(.message),
+    included_note(.included_from)
+)]
 pub struct ManifestError {
     pub origin: Origin,
     pub key: String,
@@ -123,8 +138,39 @@ fn key_prefix(key: &str) -> String {
     if key.is_empty() {
         String::new()
     } else {
-        format!("{key}: ")
+        format!("{}: ", clip(key))
     }
+}
+
+/// The longest run of non-blank characters echoed whole, and the longest text.
+const MAX_ECHOED_WORD: usize = 200;
+const MAX_ECHOED_TEXT: usize = 2000;
+
+/// `text` as it is echoed: what the user wrote can be a megabyte (a process name, a key), so
+/// a long word keeps its first characters and says how long it was, and a long text is cut.
+pub(crate) fn clip(text: &str) -> String {
+    let mut out = String::with_capacity(text.len().min(MAX_ECHOED_TEXT + 64));
+    let mut echoed = 0;
+    for piece in text.split_inclusive(char::is_whitespace) {
+        let word = piece.trim_end_matches(char::is_whitespace);
+        let blank = &piece[word.len()..];
+        let chars = word.chars().count();
+        if chars > MAX_ECHOED_WORD {
+            out.extend(word.chars().take(64));
+            out.push_str(&format!("…[{} bytes in all]", word.len()));
+            echoed += 64;
+        } else {
+            out.push_str(word);
+            echoed += chars;
+        }
+        out.push_str(blank);
+        echoed += blank.chars().count();
+        if echoed > MAX_ECHOED_TEXT {
+            let cut: String = out.chars().take(MAX_ECHOED_TEXT).collect();
+            return format!("{cut}…[cut: {} bytes in all]", text.len());
+        }
+    }
+    out
 }
 
 fn included_note(included_from: &Option<(PathBuf, usize)>) -> String {
@@ -132,4 +178,21 @@ fn included_note(included_from: &Option<(PathBuf, usize)>) -> String {
         Some((file, line)) => format!(" (in a file included from {}:{line})", file.display()),
         None => String::new(),
     }
+}
+
+/// An error and its causes as one line, each cause once: many errors already say their
+/// cause in their own message (`cannot read x: Is a directory`) and also hand it on as
+/// their source, so printing the whole chain would say it twice, or four times.
+pub fn chain_text(error: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in error.chain() {
+        let message = cause.to_string();
+        if text.is_empty() {
+            text = message;
+        } else if !text.contains(&message) {
+            text.push_str(": ");
+            text.push_str(&message);
+        }
+    }
+    text
 }

@@ -9,6 +9,7 @@
 //! duration_s = 3.0              # optional: the stack ends by itself after this long
 //! include = "common.toml"       # optional, relative to this file; this file overrides it
 //! world = "worlds/ch5.toml"     # optional, relative to this file, must exist
+//! external = ["r0/cmd"]         # optional: topics published from outside the manifest
 //!
 //! [robots.leader]               # the robot's topics are "leader/…"
 //! urdf = "../robots/p3at.urdf"  # optional, relative to the file that says it, must exist
@@ -37,10 +38,22 @@
 //! (`raw.rs`); then check values and references once and build the `Manifest`
 //! (`validate.rs`). Relative paths are resolved against the directory of the file the value
 //! is written in (the working directory for a `--set` value).
+//!
+//! Every file a manifest names (the root, its includes, the world, the URDFs) must be a
+//! regular file of at most 16 MiB (`interfaces::user_file`): `include = "/dev/zero"`, a
+//! FIFO or a directory is refused as what it is, never read or waited on. A manifest that is
+//! not UTF-8 is refused at the line of its first invalid byte.
+//!
+//! What can only be checked once the whole stack is known (a process's needs of the others,
+//! the topic graph of `stack.rs`) is checked after loading; the [`Manifest`] keeps where
+//! each table and key was written ([`Locations`]), so those errors too name the file, the
+//! line and the key. What a message echoes of the user's text is clipped (a megabyte-long
+//! name is shown by its start and its length).
 
 mod document;
 mod error;
 mod raw;
+pub mod stack;
 mod validate;
 
 #[cfg(test)]
@@ -49,6 +62,8 @@ mod tests;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
 use std::path::{Path, PathBuf};
+
+use interfaces::user_file::{self, MAX_USER_FILE_BYTES};
 use std::time::Duration;
 
 use serde::Deserialize;
@@ -57,7 +72,7 @@ use toml::Spanned;
 use toml::de::DeTable;
 
 use document::{SourceLabel, Sources};
-pub use error::{ErrorKind, ManifestError, Origin};
+pub use error::{ErrorKind, ManifestError, Origin, chain_text};
 
 /// The deserializer a node kind's `check_params` reads a process's `params` from. It carries
 /// the manifest's spans, so an unknown or mistyped parameter is reported at its own line.
@@ -111,9 +126,78 @@ pub struct Manifest {
     pub duration: Option<Duration>,
     /// The world file, resolved (relative to the working directory if the manifest path was).
     pub world: Option<PathBuf>,
+    /// Topics something outside the manifest publishes in the stack's domain (a test or a
+    /// tool driving the stack, `echelon replay`): the topic graph counts them as produced.
+    pub external: Vec<String>,
     pub robots: BTreeMap<String, Robot>,
     /// In a valid start order: every process after those in its `after`; ties by name.
     pub processes: Vec<Process>,
+    /// Where each table and key was written, for errors found after loading.
+    pub locations: Locations,
+}
+
+/// Where each table and key of a loaded manifest was written (file and line, and the
+/// `include` line that brought the file in), so that a check made after loading (a
+/// process's needs of the whole stack, the topic graph) still reports the line at fault.
+///
+/// Never part of a manifest's identity: the same stack written in other files, or
+/// re-read from [`Manifest::to_toml_string`], is the same stack, so `==` ignores it.
+#[derive(Debug, Clone, Default)]
+pub struct Locations {
+    by_path: BTreeMap<Vec<String>, Location>,
+}
+
+/// Where a value is written, and the `include` line (file, line) that brought its file in.
+type Location = (Origin, Option<(PathBuf, usize)>);
+
+impl PartialEq for Locations {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl Locations {
+    /// Records every table and key of `table` below `prefix` (array items are located
+    /// at their array).
+    fn record(&mut self, sources: &Sources, prefix: &mut Vec<String>, table: &DeTable<'_>) {
+        for (key, value) in table.iter() {
+            prefix.push(key.get_ref().to_string());
+            self.by_path
+                .insert(prefix.clone(), sources.location_of(value.span().start));
+            if let toml::de::DeValue::Table(inner) = value.get_ref() {
+                self.record(sources, prefix, inner);
+            }
+            prefix.pop();
+        }
+    }
+}
+
+impl Manifest {
+    /// An error about the value at `path` (e.g. `["process", "sim", "restart"]`), at the
+    /// line it is written on, or at the nearest enclosing table that is written somewhere
+    /// (the file alone if none is: a manifest built in code).
+    pub fn error_at(
+        &self,
+        path: &[&str],
+        kind: ErrorKind,
+        message: impl Into<String>,
+    ) -> ManifestError {
+        let found = (1..=path.len()).rev().find_map(|len| {
+            let key: Vec<String> = path[..len].iter().map(|s| (*s).to_owned()).collect();
+            self.locations.by_path.get(&key)
+        });
+        let (origin, included_from) = match found {
+            Some((origin, included_from)) => (origin.clone(), included_from.clone()),
+            None => (Origin::File(self.path.clone()), None),
+        };
+        ManifestError {
+            origin,
+            key: path.join("."),
+            kind,
+            message: message.into(),
+            included_from,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
@@ -242,6 +326,12 @@ impl Manifest {
         if let Some(world) = &self.world {
             text.push_str(&format!("world = {}\n", path_value(world)));
         }
+        if !self.external.is_empty() {
+            text.push_str(&format!(
+                "external = {}\n",
+                Value::from(self.external.clone())
+            ));
+        }
 
         let mut robots = toml::Table::new();
         for (name, robot) in &self.robots {
@@ -334,15 +424,49 @@ fn millis_value(duration: Duration) -> toml::Value {
 
 /// Loads the manifest at `path`, applies `sets` (`KEY=VALUE`, in order, after all includes),
 /// and validates it against the node kinds `kinds`.
+///
+/// Every file (the root, its includes) is read through [`user_file`]: a regular file of at
+/// most [`MAX_USER_FILE_BYTES`], so that `include = "/dev/zero"` or a FIFO is an error, not
+/// a hang.
 pub fn load(path: &Path, sets: &[String], kinds: &[KindSpec]) -> Result<Manifest, ManifestError> {
-    let text = fs::read_to_string(path).map_err(|error| ManifestError {
-        origin: Origin::File(path.to_path_buf()),
-        key: String::new(),
-        kind: ErrorKind::Io,
-        message: format!("cannot read the manifest: {error}"),
-        included_from: None,
-    })?;
+    let bytes =
+        user_file::read_bytes(path, MAX_USER_FILE_BYTES).map_err(|error| ManifestError {
+            origin: Origin::File(path.to_path_buf()),
+            key: String::new(),
+            kind: ErrorKind::Io,
+            message: format!("cannot read the manifest: it {}", error.reason()),
+            included_from: None,
+        })?;
+    load_bytes(path, bytes, sets, kinds)
+}
+
+/// As [`load`], for a root manifest whose bytes are already at hand (fuzzing): text that is
+/// not UTF-8 is refused at the line of its first invalid byte.
+pub fn load_bytes(
+    path: &Path,
+    bytes: Vec<u8>,
+    sets: &[String],
+    kinds: &[KindSpec],
+) -> Result<Manifest, ManifestError> {
+    let text = user_file::text(path, bytes).map_err(|error| encoding_error(&error, None))?;
     load_str(path, text, sets, kinds)
+}
+
+/// A manifest file that is not UTF-8, at the line of the first invalid byte.
+fn encoding_error(
+    error: &user_file::UserFileError,
+    included_from: Option<(PathBuf, usize)>,
+) -> ManifestError {
+    ManifestError {
+        origin: Origin::Line {
+            file: error.path.clone(),
+            line: error.line().unwrap_or(1),
+        },
+        key: String::new(),
+        kind: ErrorKind::Syntax,
+        message: format!("the manifest {}", error.reason()),
+        included_from,
+    }
 }
 
 /// As [`load`], for a root manifest whose text is already at hand (tests, fuzzing). `path`
@@ -403,18 +527,25 @@ fn read_include_chain(root: &Path, text: String) -> Result<Sources, ManifestErro
                 format!("include cycle: {}", names.join(" -> ")),
             ));
         }
-        let included_text = fs::read_to_string(&target).map_err(|error| {
-            sources.error_in(
-                index,
-                span.start,
-                "include",
-                ErrorKind::Include,
-                format!(
-                    "cannot read the included file {}: {error}",
-                    target.display()
-                ),
-            )
-        })?;
+        let included_text = user_file::read_bytes(&target, MAX_USER_FILE_BYTES)
+            .and_then(|bytes| user_file::text(&target, bytes))
+            .map_err(|error| {
+                if error.line().is_some() {
+                    let (file, line) = sources.file_line(index, span.start);
+                    return encoding_error(&error, file.map(|file| (file, line)));
+                }
+                sources.error_in(
+                    index,
+                    span.start,
+                    "include",
+                    ErrorKind::Include,
+                    format!(
+                        "cannot read the included file {}: it {}",
+                        target.display(),
+                        error.reason()
+                    ),
+                )
+            })?;
         index = sources.push(
             SourceLabel::File(target),
             included_text,

@@ -22,6 +22,8 @@ pub(super) struct RawManifest {
     pub _include: Option<IgnoredAny>,
     pub world: Option<String>,
     #[serde(default)]
+    pub external: Vec<String>,
+    #[serde(default)]
     pub robots: BTreeMap<String, RawRobot>,
     #[serde(default)]
     pub process: BTreeMap<String, RawProcess>,

@@ -81,7 +81,9 @@ struct Expectation {
 }
 
 fn expectation(fixture: &str) -> Expectation {
-    let text = std::fs::read_to_string(fixtures().join(fixture)).unwrap();
+    // Lossy: a fixture may be invalid UTF-8 on purpose (after its two header lines).
+    let text =
+        String::from_utf8_lossy(&std::fs::read(fixtures().join(fixture)).unwrap()).into_owned();
     let mut lines = text.lines();
     let expect = lines
         .next()
@@ -532,4 +534,87 @@ fn a_process_domain_is_kept_and_a_bad_one_is_refused_at_its_line() {
             "{bad:?}: {message}"
         );
     }
+}
+
+#[test]
+fn errors_found_after_loading_are_at_the_line_of_their_table() {
+    let manifest = load_fixture("valid-include-nested.toml", &[]).unwrap();
+    // [process.relay] is written in include-base.toml, included from include-override.toml.
+    let error = manifest.error_at(&["process", "relay", "params"], ErrorKind::Stack, "x");
+    let text = std::fs::read_to_string(fixtures().join("include-base.toml")).unwrap();
+    let line = text
+        .lines()
+        .position(|l| l == "[process.relay.params]")
+        .unwrap()
+        + 1;
+    assert_eq!(error.line(), Some(line), "{error}");
+    assert!(
+        error.file().unwrap().ends_with("include-base.toml"),
+        "{error}"
+    );
+    let (includer, _) = error.included_from.clone().unwrap();
+    assert!(includer.ends_with("include-override.toml"), "{error}");
+    assert_eq!(error.key, "process.relay.params");
+    // A key that is not written anywhere is at its nearest written table.
+    let error = manifest.error_at(
+        &["process", "relay", "nothing", "here"],
+        ErrorKind::Stack,
+        "x",
+    );
+    assert_eq!(
+        error.line(),
+        manifest
+            .error_at(&["process", "relay"], ErrorKind::Stack, "x")
+            .line()
+    );
+    // A --set value is at its argument.
+    let manifest = load_fixture("valid-minimal.toml", &["seed=4"]).unwrap();
+    let error = manifest.error_at(&["seed"], ErrorKind::Stack, "x");
+    assert_eq!(error.origin, Origin::Set("seed=4".to_owned()));
+}
+
+#[test]
+fn bytes_that_are_not_utf8_are_refused_at_their_line() {
+    let error = load_bytes(
+        Path::new("m.toml"),
+        b"name = \"x\"\n\n[process.t]\nkind = \"tick\xc3er\"\n".to_vec(),
+        &[],
+        KINDS,
+    )
+    .unwrap_err();
+    assert_eq!(error.kind, ErrorKind::Syntax);
+    assert_eq!(error.line(), Some(4), "{error}");
+    assert!(error.to_string().starts_with("m.toml:4: "), "{error}");
+}
+
+#[test]
+fn what_is_echoed_is_clipped() {
+    let name = "Q".repeat(1 << 20);
+    let error = load_str(
+        Path::new("m.toml"),
+        format!("name = \"x\"\n[process.{name}]\nkind = \"ticker\"\n"),
+        &[],
+        KINDS,
+    )
+    .unwrap_err();
+    let shown = error.to_string();
+    assert!(shown.len() < 1024, "{} bytes", shown.len());
+    assert!(shown.starts_with("m.toml:2: process.QQQ"), "{shown}");
+    // The name in the key and in the message, each clipped.
+    assert_eq!(shown.matches(" bytes in all]").count(), 2, "{shown}");
+    // Short text is left alone.
+    assert_eq!(error::clip("a `b`  c"), "a `b`  c");
+}
+
+#[test]
+fn a_chain_of_causes_says_each_once() {
+    let io = std::io::Error::other("Is a directory (os error 21)");
+    let error = anyhow::Error::new(io)
+        .context("cannot create run.mcap: Is a directory (os error 21)")
+        .context("recorder: cannot create run.mcap: Is a directory (os error 21)")
+        .context("recorder failed");
+    assert_eq!(
+        chain_text(&error),
+        "recorder failed: recorder: cannot create run.mcap: Is a directory (os error 21)"
+    );
 }

@@ -6,14 +6,15 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use interfaces::user_file::{self, MAX_USER_FILE_BYTES};
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use super::document::{entry_at, path_at};
 use super::raw::{RawManifest, RawPolicy, RawProcess, RawRealtime, RawRestart, RawRobot};
 use super::{
-    Document, ErrorKind, KindSpec, Manifest, ManifestError, ParamsDeserializer, Process, Realtime,
-    RestartPolicy, Robot, StartPose,
+    Document, ErrorKind, KindSpec, Locations, Manifest, ManifestError, ParamsDeserializer, Process,
+    Realtime, RestartPolicy, Robot, StartPose,
 };
 
 type Result<T> = std::result::Result<T, ManifestError>;
@@ -43,6 +44,19 @@ pub(super) fn manifest(
         .map(|world| existing_file(doc, &["world"], world, "world file"))
         .transpose()?;
 
+    for (index, topic) in raw.external.iter().enumerate() {
+        let problem = if topic.is_empty() || topic.starts_with('/') || topic.ends_with('/') {
+            Some(format!("{topic:?} is not a topic name (e.g. \"r0/cmd\")"))
+        } else if raw.external[..index].contains(topic) {
+            Some(format!("`{topic}` is listed twice"))
+        } else {
+            None
+        };
+        if let Some(problem) = problem {
+            return Err(doc.error_at_item(&["external"], index, ErrorKind::InvalidValue, problem));
+        }
+    }
+
     let mut robots = BTreeMap::new();
     for (name, robot) in &raw.robots {
         robots.insert(name.clone(), self::robot(doc, name, robot, &raw.robots)?);
@@ -66,6 +80,8 @@ pub(super) fn manifest(
         processes.insert(name.clone(), checked);
     }
     let processes = start_order(doc, processes)?;
+    let mut locations = Locations::default();
+    locations.record(doc.sources, &mut Vec::new(), doc.root.get_ref());
 
     Ok(Manifest {
         name: raw.name,
@@ -74,8 +90,10 @@ pub(super) fn manifest(
         seed: raw.seed.unwrap_or(0),
         duration,
         world,
+        external: raw.external,
         robots,
         processes,
+        locations,
     })
 }
 
@@ -512,20 +530,27 @@ fn positive_duration(doc: &Document<'_>, path: &[&str], seconds: f64) -> Result<
 }
 
 /// Resolves a path written in a manifest against the file it is written in, and requires it to
-/// be an existing file.
+/// be a file that can be read: a regular file under the size cap (a device, a FIFO or a
+/// directory is said to be one, not "not found"). Checked on its metadata only: nothing is
+/// opened here.
 fn existing_file(doc: &Document<'_>, path: &[&str], written: &str, what: &str) -> Result<PathBuf> {
     let resolved = doc.base_dir_of(path).join(written);
-    if resolved.is_file() {
-        Ok(resolved)
-    } else {
-        Err(doc.error(
-            path,
-            ErrorKind::InvalidValue,
-            format!(
-                "{what} `{written}` not found (looked for {})",
-                resolved.display()
-            ),
-        ))
+    match user_file::check(&resolved, MAX_USER_FILE_BYTES) {
+        Ok(_) => Ok(resolved),
+        Err(error) => {
+            let message = match error.kind {
+                user_file::UserFileErrorKind::NotFound => format!(
+                    "{what} `{written}` not found (looked for {})",
+                    resolved.display()
+                ),
+                _ => format!(
+                    "{what} `{written}` ({}) {}",
+                    resolved.display(),
+                    error.reason()
+                ),
+            };
+            Err(doc.error(path, ErrorKind::InvalidValue, message))
+        }
     }
 }
 

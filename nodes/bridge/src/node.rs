@@ -211,8 +211,14 @@ impl Bridge<'_> {
     fn zenoh_config(&self) -> Result<zenoh::Config, BridgeError> {
         let p = self.params;
         let mut config = match &p.zenoh_config {
-            Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| BridgeError::Config(format!("read {}: {e}", path.display())))?,
+            Some(path) => {
+                // A regular file under the cap first: Zenoh itself would open a FIFO
+                // (and block) or read a device without end.
+                interfaces::user_file::check(path, interfaces::user_file::MAX_USER_FILE_BYTES)
+                    .map_err(|e| BridgeError::Config(e.to_string()))?;
+                zenoh::Config::from_file(path)
+                    .map_err(|e| BridgeError::Config(format!("read {}: {e}", path.display())))?
+            }
             None => zenoh::Config::default(),
         };
         let set = |config: &mut zenoh::Config, key: &str, value: String| {
