@@ -562,9 +562,9 @@ fn too_little_shared_memory_is_refused_before_anything_starts() {
     assert!(!text.contains("in domain"), "something started:\n{text}");
 }
 
-/// The estimate is a bound from above on what Table 5.1 really takes (5.8 MiB
-/// measured, see `a_running_stack_opens_what_its_kinds_declare`), and small enough
-/// that the stack runs in a container's default 64 MiB `/dev/shm`.
+/// The estimate is a bound from above on what Table 5.1 really takes (5.5 MiB
+/// measured at the end of a run), and small enough that the stack is not refused
+/// in a container's default 64 MiB `/dev/shm`.
 #[test]
 fn the_shared_memory_estimate_of_table_5_1_is_a_useful_bound() {
     let manifest = echelon::manifest::load(
@@ -575,7 +575,7 @@ fn the_shared_memory_estimate_of_table_5_1_is_a_useful_bound() {
     .unwrap();
     let nodes = echelon::registry::stack_nodes(&manifest).unwrap();
     let bytes = echelon::manifest::stack::shared_memory_bytes(&nodes);
-    assert!(bytes >= 6 << 20, "{bytes} bytes");
+    assert!(bytes >= 5_783_552, "{bytes} bytes");
     assert!(bytes <= 32 << 20, "{bytes} bytes");
 }
 

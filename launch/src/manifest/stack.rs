@@ -391,8 +391,8 @@ const PROCESS_BYTES: u64 = 16 * 1024;
 /// the tmpfs only where samples are written, and samples are reused: what it takes is at
 /// most what its real subscribers can hold at once (`TopicSpec::samples_in_flight`). Plus
 /// the bookkeeping of topics, connections and processes. An estimate from above: for
-/// Table 5.1 it gives 8.1 MiB; the stack's files under `/dev/shm` took 5.8 MiB after 160 s
-/// of a recorded run (and reserve 89 MiB of sparse segments).
+/// Table 5.1 it gives 7.9 MiB; the stack's files under `/dev/shm` took 5.5 MiB at the end
+/// of a recorded 160 s run (their sparse segments reserve 89 MiB).
 pub fn shared_memory_bytes(nodes: &[Node<'_>]) -> u64 {
     let graph = graph(nodes);
     let mut bytes: u64 = 0;
@@ -467,4 +467,182 @@ pub fn graph_text(nodes: &[Node<'_>]) -> String {
         ));
     }
     out
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+mod tests {
+    use std::path::Path;
+
+    use interfaces::topic::{Qos, TopicSpec};
+
+    use super::*;
+    use crate::manifest::{KindSpec, load_str};
+
+    #[derive(serde::Deserialize)]
+    struct NoParams {}
+
+    /// A manifest with processes `a`, `b`, … of a kind that takes no params: the graph
+    /// check needs it only for its mode and its locations.
+    fn manifest(mode: &str, processes: &[&str]) -> Manifest {
+        let mut text = format!("name = \"g\"\nmode = \"{mode}\"\n");
+        for name in processes {
+            text.push_str(&format!("[process.{name}]\nkind = \"k\"\n"));
+        }
+        load_str(
+            Path::new("g.toml"),
+            text,
+            &[],
+            &[KindSpec::new::<NoParams>("k")],
+        )
+        .unwrap()
+    }
+
+    fn topic(name: &str) -> TopicSpec {
+        TopicSpec {
+            name: name.to_owned(),
+            type_name: "T",
+            qos: Qos::DEFAULT,
+            payload_size: 8,
+            payload_align: 8,
+        }
+    }
+
+    fn node<'a>(process: &'a str, domain: Option<&'a str>, ports: Ports) -> Node<'a> {
+        Node {
+            process,
+            domain,
+            ports,
+        }
+    }
+
+    fn bridge(name: &str, exports: &[&str], imports: &[(&str, &str)]) -> Ports {
+        Ports {
+            bridge: Some(BridgeEnds {
+                name: name.to_owned(),
+                exports: exports.iter().map(|t| topic(t)).collect(),
+                imports: imports
+                    .iter()
+                    .map(|(from, t)| ((*from).to_owned(), topic(t)))
+                    .collect(),
+            }),
+            ..Ports::new()
+        }
+    }
+
+    fn sim() -> Ports {
+        Ports {
+            steps_lockstep: true,
+            ..Ports::new().publish(topic("sim/clock"))
+        }
+    }
+
+    #[test]
+    fn an_import_is_produced_only_through_an_exporter_with_a_producer() {
+        let m = manifest("lockstep", &["sim", "x", "y", "c"]);
+        let consumer = Ports::new().subscribe(topic("t"), Need::Waits);
+        // Two bridges that import `t` from each other, with no producer anywhere: a
+        // loop of offers is no producer.
+        let looped = [
+            node("sim", None, sim()),
+            node("x", Some("d1"), bridge("x", &["t"], &[("y", "t")])),
+            node("y", Some("d2"), bridge("y", &["t"], &[("x", "t")])),
+            node("c", Some("d1"), consumer.clone()),
+        ];
+        let error = check(&m, &looped).unwrap_err();
+        assert!(error.to_string().contains("process.c"), "{error}");
+        // With a producer beside y, the chain holds.
+        let m = manifest("lockstep", &["sim", "x", "y", "c", "p"]);
+        let mut fed = looped.to_vec();
+        fed.push(node("p", Some("d2"), Ports::new().publish(topic("t"))));
+        assert_eq!(check(&m, &fed).unwrap(), Vec::new());
+        // A bridge that is not in the manifest is another computer's: trusted.
+        let m = manifest("lockstep", &["sim", "x", "c"]);
+        let external = [
+            node("sim", None, sim()),
+            node("x", Some("d1"), bridge("x", &[], &[("elsewhere", "t")])),
+            node("c", Some("d1"), consumer),
+        ];
+        assert_eq!(check(&m, &external).unwrap(), Vec::new());
+    }
+
+    #[test]
+    fn a_missing_input_is_an_error_only_where_lockstep_waits_for_it() {
+        let waits = Ports::new().subscribe(topic("t"), Need::Waits);
+        let samples = Ports::new().subscribe(topic("u"), Need::Samples);
+        let observes = Ports::new().subscribe(topic("v"), Need::Observes);
+        let realtime = manifest("realtime", &["a", "b", "c"]);
+        let nodes = [
+            node("a", None, waits.clone()),
+            node("b", None, samples.clone()),
+            node("c", None, observes.clone()),
+        ];
+        let warnings = check(&realtime, &nodes).unwrap();
+        assert_eq!(warnings.len(), 2, "{warnings:?}");
+        let lockstep = manifest("lockstep", &["sim", "b", "c"]);
+        let nodes = [
+            node("sim", None, sim()),
+            node("b", None, samples),
+            node("c", None, observes),
+        ];
+        assert_eq!(check(&lockstep, &nodes).unwrap().len(), 1);
+        let lockstep = manifest("lockstep", &["sim", "a"]);
+        let nodes = [node("sim", None, sim()), node("a", None, waits)];
+        assert!(check(&lockstep, &nodes).is_err());
+        // Without a simulator, lockstep cannot step at all.
+        let nodes = [node("a", None, Ports::new())];
+        let error = check(&manifest("lockstep", &["a"]), &nodes).unwrap_err();
+        assert_eq!(error.key, "mode");
+    }
+
+    #[test]
+    fn one_topic_has_one_type_and_its_limits() {
+        let m = manifest("realtime", &["a", "b"]);
+        let mut other = topic("t");
+        other.type_name = "U";
+        let nodes = [
+            node("a", None, Ports::new().publish(topic("t"))),
+            node("b", None, Ports::new().subscribe(other, Need::Observes)),
+        ];
+        let error = check(&m, &nodes).unwrap_err();
+        assert!(error.to_string().contains("one message type"), "{error}");
+        // In another domain the same name is another topic.
+        let nodes = [
+            node("a", None, Ports::new().publish(topic("t"))),
+            node("b", Some("d"), nodes[1].ports.clone()),
+        ];
+        assert!(check(&m, &nodes).is_ok());
+    }
+
+    #[test]
+    fn the_estimate_counts_what_real_subscribers_can_hold() {
+        let t = topic("t");
+        let one = [
+            node("a", None, Ports::new().publish(t.clone())),
+            node("b", None, Ports::new().subscribe(t.clone(), Need::Waits)),
+        ];
+        let deeper = [
+            node("a", None, Ports::new().publish(t.clone())),
+            node(
+                "b",
+                None,
+                Ports::new().subscribe_buffered(t.clone(), Need::Waits, 64),
+            ),
+        ];
+        let (small, large) = (shared_memory_bytes(&one), shared_memory_bytes(&deeper));
+        assert!(large > small, "{large} <= {small}");
+        assert_eq!(
+            large - small,
+            t.pages_for(t.samples_in_flight([64])) - t.pages_for(t.samples_in_flight([8]))
+        );
+        let m = manifest("realtime", &["a"]);
+        let error = check_shared_memory(&m, 3 << 20, 1 << 20, "/dev/shm").unwrap_err();
+        assert_eq!(error.kind, ErrorKind::Limit);
+        assert!(
+            error.to_string().contains("about 3.0 MiB")
+                && error.to_string().contains("has 1.0 MiB free"),
+            "{error}"
+        );
+        assert!(check_shared_memory(&m, 1 << 20, 1 << 20, "/dev/shm").is_ok());
+    }
 }
