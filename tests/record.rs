@@ -42,7 +42,7 @@ fn scratch(tag: &str) -> PathBuf {
 /// The chapter 5 world with the leader driving its waypoint path and f1 standing
 /// 2 m behind it (no pipeline: an uncontrolled robot whose sensors still run, so
 /// that its camera's detections are recorded).
-fn lockstep_manifest(name: &str, duration_s: f64, seed: u64) -> PathBuf {
+pub(crate) fn lockstep_manifest(name: &str, duration_s: f64, seed: u64) -> PathBuf {
     support::write_manifest(name, &lockstep_manifest_text(name, duration_s, seed))
 }
 
