@@ -781,9 +781,22 @@ fn create_new(path: &Path) -> Result<File, RecordError> {
     }
     match File::options().write(true).create_new(true).open(path) {
         Ok(file) => Ok(file),
-        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Err(RecordError::Exists {
-            path: path.display().to_string(),
-        }),
+        // Only an earlier segment (a regular file) means a restart: a
+        // directory or a device there is the wrong path, said as such.
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => match std::fs::metadata(path) {
+            // Opening a directory for writing fails in the system's own words.
+            Ok(meta) if meta.is_dir() => Err(fail(
+                File::options()
+                    .write(true)
+                    .open(path)
+                    .err()
+                    .unwrap_or_else(|| std::io::Error::from(std::io::ErrorKind::IsADirectory)),
+            )),
+            Ok(meta) if !meta.is_file() => Err(fail(std::io::Error::other("not a regular file"))),
+            _ => Err(RecordError::Exists {
+                path: path.display().to_string(),
+            }),
+        },
         Err(e) => Err(fail(e)),
     }
 }
