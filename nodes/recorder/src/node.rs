@@ -236,11 +236,6 @@ pub fn run(
     topics: &TopicList,
 ) -> Result<LoopExit, RecorderError> {
     params.validate()?;
-    if params.idle_priority
-        && let Err(e) = interfaces::runtime::realtime::run_at_idle_priority()
-    {
-        tracing::warn!("recording at normal priority (SCHED_IDLE refused: {e})");
-    }
     let named = topics.by_name();
     if named.is_empty() {
         return Err(RecorderError::NoTopics);
@@ -288,6 +283,15 @@ pub fn run(
         Sequencer::new(params.commit_lag_ticks)
     };
     rt.ready();
+    // Idle priority from here on, not during start-up: the launcher (and a
+    // lockstep simulator) waits for the recorder to be ready, and at
+    // SCHED_IDLE on a busy machine a (re)started recorder got no CPU for
+    // over 10 s and missed its ready timeout.
+    if params.idle_priority
+        && let Err(e) = interfaces::runtime::realtime::run_at_idle_priority()
+    {
+        tracing::warn!("recording at normal priority (SCHED_IDLE refused: {e})");
+    }
     tracing::info!(
         "recording {} topics to {} ({})",
         ports.len(),

@@ -62,6 +62,8 @@ pub struct RecorderParams {
     /// recording takes as little as it can from the control path; in lockstep
     /// the simulator's `recorder_window_steps` bounds how far behind it may
     /// fall, and the simulator waits for it beyond that, so nothing is lost.
+    /// Only once it is ready: its start-up, which the stack waits for, runs at
+    /// normal priority.
     pub idle_priority: bool,
 }
 
