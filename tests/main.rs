@@ -11,7 +11,9 @@ mod support;
 
 mod bench;
 mod bridge;
+mod check;
 mod distributed;
+mod faults;
 mod hokuyo;
 mod leader_follower;
 mod pioneer;
@@ -19,6 +21,7 @@ mod record;
 mod scenario;
 mod sim;
 mod spine;
+mod stall;
 mod virtual_structure;
 mod zed;
 

@@ -12,6 +12,7 @@
 //! `tests/` counts allocations to keep it that way).
 
 pub mod alloc;
+mod awake;
 mod clock;
 mod domain;
 mod event_loop;
@@ -28,6 +29,7 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 
+pub use awake::{AwakeTimer, STALL_SLICE};
 pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};
@@ -114,6 +116,23 @@ pub struct Runtime {
     clock: Clock,
     shutdown: Arc<AtomicBool>,
     signals: event_loop::SignalPipe,
+    /// Declared last, so that it drops after the node: see [`LastOneOut`].
+    _janitor: LastOneOut,
+}
+
+/// Removes the domain's shared memory and files when the last node of the
+/// domain leaves ([`Domain::remove_resources_if_unused`]); a launcher does it
+/// for its whole stack anyway, but a process started by hand has no launcher.
+struct LastOneOut(Domain);
+
+impl Drop for LastOneOut {
+    fn drop(&mut self) {
+        match self.0.remove_resources_if_unused() {
+            Ok(true) => tracing::debug!("last out of domain {}: removed its resources", self.0),
+            Ok(false) => {}
+            Err(e) => tracing::warn!("could not clean up domain {}: {e}", self.0),
+        }
+    }
 }
 
 impl Runtime {
@@ -155,6 +174,7 @@ impl Runtime {
         };
         Ok(Runtime {
             node,
+            _janitor: LastOneOut(config.domain.clone()),
             config,
             source,
             clock,
