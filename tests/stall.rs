@@ -43,6 +43,10 @@ const SLOTS: [(&str, Slot); 2] = [
         },
     ),
 ];
+/// An estimate farther than this from the truth after a stall is stale (the
+/// estimator's error in formation is about 0.01 m; Table 5.1's RMSE bound is
+/// 0.1 m).
+const STALE_ESTIMATE_M: f64 = 0.3;
 /// A follower "moves" when it is commanded faster than this.
 const MOVING_MPS: f64 = 0.05;
 
@@ -385,4 +389,48 @@ fn a_paused_lockstep_simulator_records_the_same_bytes() {
          undisturbed one; its simulator's misses: {blamed:#?}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// f1's estimator error (m) against the truth, per valid estimate stamped
+/// after `from_ns`: (time s, error).
+fn estimator_errors(rec: &Recording, from_ns: u64) -> Vec<(f64, f64)> {
+    let manifest = rec.manifest.as_ref().expect("no manifest in the recording");
+    let index = |n: &str| manifest.robots.keys().position(|k| k == n).unwrap();
+    let (f, l) = (index("f1"), index("leader"));
+    let truth_at: std::collections::BTreeMap<u64, &interfaces::msg::GroundTruth> =
+        rec.truths.iter().map(|t| (t.header.stamp_ns, t)).collect();
+    rec.estimates["f1"]
+        .iter()
+        .filter(|e| e.is_valid() && e.header.stamp_ns > from_ns)
+        .filter_map(|e| {
+            let truth = truth_at.get(&e.header.stamp_ns)?;
+            let rel = truth.robot(f)?.pose.between(&truth.robot(l)?.pose);
+            let error = (e.pose.x - rel.x).hypot(e.pose.y - rel.y);
+            Some((rec_time_s(rec, e.header.stamp_ns), error))
+        })
+        .collect()
+}
+
+/// Issue 18 item 4: f1's estimator stopped for 2 s lost the ticks of the
+/// stall, so nothing predicted the leader over them; its cloud was 0.6 m off
+/// when it resumed and took 7 s to be fused back. It starts over from the
+/// next detection instead: no estimate it publishes after the stall is stale.
+#[test]
+fn a_stalled_estimator_starts_over_from_a_detection_and_its_follower_recovers() {
+    let run = realtime_stall("f1-estimator", "stallest");
+    let errors = estimator_errors(&run.recording, run.stopped_ns);
+    let worst = errors.iter().map(|e| e.1).fold(0.0, f64::max);
+    println!(
+        "f1's estimator after the stall: {} valid estimates, worst error {worst:.3} m",
+        errors.len()
+    );
+    assert!(errors.len() > 100, "f1's estimator did not come back");
+    assert!(
+        worst < STALE_ESTIMATE_M,
+        "f1's estimator published an estimate {worst:.3} m off after the stall"
+    );
+    for (name, _) in SLOTS {
+        assert_track_kept(&run, name);
+    }
+    assert_recovers(&run);
 }

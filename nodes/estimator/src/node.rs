@@ -13,7 +13,10 @@
 //!   stale: the last wheel speeds are held and their noise widened.
 //!
 //! Then one filter step, and the estimate is published stamped t_k (with
-//! `valid = false` until the first detection). Samples newer than the tick wait for
+//! `valid = false` until the first detection). Ticks further apart than
+//! `max_tick_gap_s` (ticks lost while this process or the clock stalled) leave
+//! the cloud stale, since nothing predicted over them: the filter starts over
+//! from the next detection, and the estimate is invalid until then. Samples newer than the tick wait for
 //! their tick, so a stage that falls behind still pairs the data of each tick with
 //! that tick, and a lockstep run stays deterministic. Nothing here allocates after
 //! start-up: the pending samples live in fixed arrays.
@@ -133,6 +136,7 @@ pub struct Estimator {
     filter: ParticleFilter,
     inputs: Inputs,
     leader_timeout_ns: u64,
+    max_tick_gap_ns: u64,
     last_tick_ns: Option<u64>,
     own_wheels: Option<WheelSpeeds>,
     leader_wheels: Option<(u64, WheelSpeeds)>,
@@ -166,6 +170,7 @@ impl Estimator {
                 leader_base: Pending::new(),
             },
             leader_timeout_ns: (params.leader_input_timeout_s * 1e9) as u64,
+            max_tick_gap_ns: (params.max_tick_gap_s * 1e9) as u64,
             last_tick_ns: None,
             own_wheels: None,
             leader_wheels: None,
@@ -210,6 +215,16 @@ impl Estimator {
             self.inputs.leader_base.drop_after(t);
             self.own_wheels = None;
             self.leader_wheels = None;
+        } else if let Some(last) = self.last_tick_ns
+            && t - last > self.max_tick_gap_ns
+            && self.filter.is_initialised()
+        {
+            tracing::warn!(
+                "no tick for {:.3} s before t = {:.3} s (this process or the clock stalled): nothing predicted the leader over it; the filter starts over from the next detection",
+                (t - last) as f64 * 1e-9,
+                t as f64 * 1e-9
+            );
+            self.filter.reset();
         }
         self.last_tick_ns = Some(t);
         let period = tick.period_ns.max(1);
@@ -513,6 +528,37 @@ mod tests {
         }
         e.push_detection(seen(8 * TS));
         assert!(e.on_tick(&tick(8)).valid);
+    }
+
+    /// Issue 18: the estimator (or the clock) stalled, and ticks were lost:
+    /// nothing predicted the relative motion over them, so the cloud is stale
+    /// (0.6 m off after a 2 s stall, fused back over 7 s). It starts over from
+    /// the next detection instead; until then there is no estimate.
+    #[test]
+    fn ticks_lost_for_longer_than_the_gap_bound_restart_the_filter_from_the_next_detection() {
+        let mut e = Estimator::new(&params(), &placement()).unwrap();
+        for k in 1..=5 {
+            e.push_detection(seen(k * TS));
+            assert!(e.on_tick(&tick(k)).valid);
+        }
+        // One lost tick is still bridged by prediction.
+        assert!(e.on_tick(&tick(7)).valid);
+        // 2 s of ticks lost, no detection at the first tick after them.
+        let out = e.on_tick(&tick(67));
+        assert!(!out.valid, "a stale cloud was reported as an estimate");
+        e.push_detection(seen(68 * TS));
+        let out = e.on_tick(&tick(68));
+        assert!(
+            out.valid && out.event == Some(Event::Initialised),
+            "{out:?}"
+        );
+        // A detection at the first tick after the gap starts it over at once.
+        e.push_detection(seen(128 * TS));
+        let out = e.on_tick(&tick(128));
+        assert!(
+            out.valid && out.event == Some(Event::Initialised),
+            "{out:?}"
+        );
     }
 
     #[test]

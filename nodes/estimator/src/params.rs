@@ -37,6 +37,11 @@ pub struct Params {
     /// The leader's wheel speeds (`{leader}/base`) are stale when the newest is older
     /// than this in stack time, s; the time update then holds the last ones.
     pub leader_input_timeout_s: f64,
+    /// Ticks further apart than this, s: ticks were lost (this process or the
+    /// clock stalled) and nothing predicted the relative motion over them, so
+    /// the filter starts over from the next detection (no estimate until then)
+    /// rather than report a stale cloud as the leader's pose.
+    pub max_tick_gap_s: f64,
     /// While the leader's wheel speeds are stale, their noise σ is multiplied by this
     /// (≥ 1): the held input is a guess, and the particles must cover what the leader
     /// really did.
@@ -56,6 +61,7 @@ impl Default for Params {
             init_heading_stddev_deg: 2.0,
             reinit_after_s: 5.0,
             leader_input_timeout_s: 0.5,
+            max_tick_gap_s: 0.2,
             stale_noise_factor: 3.0,
         }
     }
@@ -98,6 +104,7 @@ impl Params {
             ("heading_noise_stddev_deg", self.heading_noise_stddev_deg),
             ("reinit_after_s", self.reinit_after_s),
             ("leader_input_timeout_s", self.leader_input_timeout_s),
+            ("max_tick_gap_s", self.max_tick_gap_s),
         ];
         for (what, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -187,6 +194,8 @@ mod tests {
         assert!(e.to_string().contains("stale_noise_factor"), "{e}");
         let e = bad(|p| p.reinit_after_s = f64::INFINITY);
         assert!(e.to_string().contains("reinit_after_s"), "{e}");
+        let e = bad(|p| p.max_tick_gap_s = 0.0);
+        assert!(e.to_string().contains("max_tick_gap_s"), "{e}");
         // Zero wheel noise and a zero threshold (never resample) are allowed.
         let p = Params {
             wheel_noise_stddev_mps: 0.0,
