@@ -12,7 +12,9 @@
 //!   point, which advances at v_l, so it turns at v_l ĉ).
 //!
 //! Until the track is p_f long there is no reference ([`reference()`] gives `None`),
-//! and the node says so in the message.
+//! and the node says so in the message. Nor is there one while the track's
+//! newest pose is older than `max_leader_pose_age_ms` (stale input): the slot
+//! behind it is where the follower should have been, not where it should be.
 //!
 //! `node.rs` is the glue; nothing here touches IPC or allocates.
 
@@ -355,6 +357,13 @@ pub struct Params {
     /// used (the last known v_l), and the node logs it.
     #[serde(default = "defaults::leader_base_timeout_ms")]
     pub leader_base_timeout_ms: u64,
+    /// A track whose newest pose is older than this at the track's stamp gives
+    /// no reference: that pose is the leader *now* for Algorithm 5.3, and the
+    /// leader has since moved on by an unknown amount (the estimate was invalid
+    /// meanwhile, e.g. the estimator starting over after a stall). In a running
+    /// stack the newest pose is always the newest estimate.
+    #[serde(default = "defaults::max_leader_pose_age_ms")]
+    pub max_leader_pose_age_ms: u64,
 }
 
 /// The defaults, in one place.
@@ -368,6 +377,9 @@ mod defaults {
         5
     }
     pub fn leader_base_timeout_ms() -> u64 {
+        500
+    }
+    pub fn max_leader_pose_age_ms() -> u64 {
         500
     }
 }
@@ -384,6 +396,8 @@ pub enum ParamsError {
     FitSamples(usize),
     #[error("leader_base_timeout_ms must be > 0")]
     Timeout,
+    #[error("max_leader_pose_age_ms must be > 0")]
+    PoseAge,
 }
 
 impl Params {
@@ -404,6 +418,9 @@ impl Params {
         if self.leader_base_timeout_ms == 0 {
             return Err(ParamsError::Timeout);
         }
+        if self.max_leader_pose_age_ms == 0 {
+            return Err(ParamsError::PoseAge);
+        }
         Ok(())
     }
 
@@ -423,6 +440,10 @@ impl Params {
 
     pub fn leader_base_timeout_ns(&self) -> u64 {
         self.leader_base_timeout_ms.saturating_mul(1_000_000)
+    }
+
+    pub fn max_leader_pose_age_ns(&self) -> u64 {
+        self.max_leader_pose_age_ms.saturating_mul(1_000_000)
     }
 }
 
@@ -771,6 +792,7 @@ mod tests {
         assert_eq!(p.curvature_fit_half_width_m, 0.15);
         assert_eq!(p.curvature_fit_min_samples, 5);
         assert_eq!(p.leader_base_timeout_ns(), 500_000_000);
+        assert_eq!(p.max_leader_pose_age_ns(), 500_000_000);
         assert_eq!(
             p.slot(),
             Slot {
@@ -792,6 +814,7 @@ mod tests {
             "slot_along_m = 1.0\nslot_left_m = 0.5\ncurvature_fit_half_width_m = -1.0",
             "slot_along_m = 1.0\nslot_left_m = 0.5\ncurvature_fit_min_samples = 1",
             "slot_along_m = 1.0\nslot_left_m = 0.5\nleader_base_timeout_ms = 0",
+            "slot_along_m = 1.0\nslot_left_m = 0.5\nmax_leader_pose_age_ms = 0",
         ] {
             let p: Params = toml::from_str(bad).unwrap();
             assert!(p.validate().is_err(), "{bad}");

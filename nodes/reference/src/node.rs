@@ -4,7 +4,8 @@
 //! B·u_w,l from the newest `{leader}/base` not newer than t_k (with the leader's own
 //! axle length). A stale leader base is still used — the estimator already flags
 //! stale leader input in its estimate — and only logged. One reference goes out per
-//! track, stamped t_k: `Reference::none` until the track is p_f long.
+//! track, stamped t_k: `Reference::none` until the track is p_f long, and while
+//! its newest pose is older than `max_leader_pose_age_ms` at t_k.
 
 use interfaces::msg::{Header, Reference};
 use interfaces::runtime::{
@@ -44,6 +45,8 @@ pub fn run(
     let slot = params.slot();
     let fit = params.fit();
     let timeout_ns = params.leader_base_timeout_ns();
+    let max_pose_age_ns = params.max_leader_pose_age_ns();
+    let mut old_pose = false;
     let leader_drive = leader.drive;
     let mut speed = LeaderSpeed::default();
     let mut valid = false;
@@ -87,7 +90,25 @@ pub fn run(
                 }
                 let header = Header::new(stamp);
                 let v_l = speed.at(stamp);
-                let point = v_l.and_then(|(_, v)| reference(track.poses(), &slot, v, &fit));
+                let pose_age_ns = track
+                    .stamps_ns()
+                    .last()
+                    .map(|&newest| stamp.saturating_sub(newest));
+                let is_old = pose_age_ns.is_some_and(|age| age > max_pose_age_ns);
+                if is_old != old_pose {
+                    old_pose = is_old;
+                    if is_old {
+                        tracing::warn!(
+                            "the leader track's newest pose is {} ms old at t = {stamp} ns: no reference until a current one",
+                            pose_age_ns.unwrap_or(0) / 1_000_000
+                        );
+                    } else {
+                        tracing::info!("the leader track is current again");
+                    }
+                }
+                let point = v_l
+                    .filter(|_| !is_old)
+                    .and_then(|(_, v)| reference(track.poses(), &slot, v, &fit));
                 // Transitions only: a steady state logs nothing.
                 if let Some((at, _)) = v_l {
                     let is_stale = stamp.saturating_sub(at) > timeout_ns;

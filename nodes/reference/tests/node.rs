@@ -93,6 +93,38 @@ fn wait_until(mut f: impl FnMut() -> bool) -> bool {
     false
 }
 
+/// The reference node of `placement` on a thread of its own (its allocations
+/// counted in `COUNTED` if `count`), and its shutdown handle.
+fn spawn_node(
+    domain: &Domain,
+    params: Params,
+    placement: Placement,
+    count: bool,
+) -> (
+    std::thread::JoinHandle<interfaces::runtime::LoopExit>,
+    interfaces::runtime::ShutdownHandle,
+) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let node_domain = domain.clone();
+    let node = std::thread::spawn(move || {
+        let rt = runtime(&node_domain, "f1/reference");
+        tx.send(rt.shutdown_handle()).unwrap();
+        COUNT.with(|c| c.set(count));
+        reference::node::run(&rt, &params, &placement).unwrap()
+    });
+    (node, rx.recv().unwrap())
+}
+
+/// A `{leader}/base` sample of these wheel speeds at `stamp_ns`.
+fn leader_base_at(stamp_ns: u64, wheels: interfaces::robot_model::WheelSpeeds) -> BaseState {
+    BaseState::new(
+        Header::new(stamp_ns),
+        wheels,
+        Pose2::IDENTITY,
+        BodyVelocity::default(),
+    )
+}
+
 #[test]
 fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
     let domain = unique_domain("ref");
@@ -109,6 +141,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         curvature_fit_half_width_m: 0.15,
         curvature_fit_min_samples: 5,
         leader_base_timeout_ms: 500,
+        max_leader_pose_age_ms: 500,
     };
     let slot = Slot {
         along_m: 1.5,
@@ -118,16 +151,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         half_width_m: 0.15,
         min_samples: 5,
     };
-    let (tx, rx) = std::sync::mpsc::channel();
-    let node_domain = domain.0.clone();
-    let node_params = params.clone();
-    let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "f1/reference");
-        tx.send(rt.shutdown_handle()).unwrap();
-        COUNT.with(|c| c.set(true));
-        reference::node::run(&rt, &node_params, &placement).unwrap()
-    });
-    let shutdown = rx.recv().unwrap();
+    let (node, shutdown) = spawn_node(&domain.0, params, placement, true);
     let rt = runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
@@ -162,14 +186,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         track.push(t, pose).unwrap();
         track.header = Header::new(t);
         // The leader's base of this stamp first (lockstep order).
-        leader_base
-            .publish(&BaseState::new(
-                Header::new(t),
-                wheels,
-                Pose2::IDENTITY,
-                BodyVelocity::default(),
-            ))
-            .unwrap();
+        leader_base.publish(&leader_base_at(t, wheels)).unwrap();
         // From step 200 a base sample half a step *newer* than the track also
         // arrives first (as it can in real time), at a wrong speed: it must not be
         // used for this track, and is superseded by the next step's own sample.
@@ -179,12 +196,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
                 omega_radps: 0.0,
             });
             leader_base
-                .publish(&BaseState::new(
-                    Header::new(t + TS_NS / 2),
-                    fast,
-                    Pose2::IDENTITY,
-                    BodyVelocity::default(),
-                ))
+                .publish(&leader_base_at(t + TS_NS / 2, fast))
                 .unwrap();
         }
         if k == 100 {
@@ -247,6 +259,69 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         allocations <= published,
         "the reference node allocated {allocations} times in {published} steps (iceoryx2 makes one per sent sample)"
     );
+}
+
+/// Issue 18: the newest pose of a track is the leader *now* for Algorithm 5.3.
+/// When the estimate has been invalid for a while (the estimator restarting
+/// after a stall, no detection yet), the track is still re-expressed but its
+/// newest pose grows old: the slot behind it is where the follower should
+/// have been, not where it should be. Stale input: no reference, until a
+/// current pose comes.
+#[test]
+fn a_track_whose_newest_pose_is_old_gives_no_reference() {
+    let domain = unique_domain("ref-old");
+    let drive = DiffDrive::new(0.5).unwrap();
+    let placement = Placement {
+        robot: robot("f1", 0.5),
+        leader: Some(robot("leader", 0.5)),
+        seed: 7,
+    };
+    let params: Params = toml::from_str("slot_along_m = 1.0\nslot_left_m = 0.0").unwrap();
+    let (node, shutdown) = spawn_node(&domain.0, params, placement, false);
+    let rt = runtime(&domain.0, "driver");
+    let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
+    let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
+    let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
+    assert!(wait_until(|| refs.port_counts().0 == 1));
+    let wheels = drive.wheels_from_body(BodyVelocity {
+        v_mps: 0.3,
+        omega_radps: 0.0,
+    });
+    // A straight track 2 m long, its newest pose at stamp `newest`.
+    let mut track = Box::new(LeaderTrack::empty());
+    let mut step = |k: u64, newest: u64| -> Reference {
+        let t = k * TS_NS;
+        track.clear();
+        for i in 0..=20u64 {
+            let stamp = newest.saturating_sub((20 - i) * TS_NS);
+            track
+                .push(stamp, Pose2::new(0.1 * i as f64, 0.0, 0.0))
+                .unwrap();
+        }
+        track.header = Header::new(t);
+        leader_base.publish(&leader_base_at(t, wheels)).unwrap();
+        tracks.publish(&track).unwrap();
+        let mut got = None;
+        assert!(
+            wait_until(|| {
+                refs.for_each(|m| got = Some(*m)).unwrap();
+                got.is_some()
+            }),
+            "no reference for step {k}"
+        );
+        got.unwrap()
+    };
+    let current = 100 * TS_NS;
+    assert!(step(100, current).is_valid(), "a current track");
+    // The estimate went invalid at step 100: the newest pose stays there.
+    assert!(step(105, current).is_valid(), "0.17 s old: still current");
+    assert!(
+        !step(130, current).is_valid(),
+        "a reference from a leader pose 1 s old"
+    );
+    assert!(step(131, 131 * TS_NS).is_valid(), "current again");
+    shutdown.request();
+    node.join().unwrap();
 }
 
 #[test]
