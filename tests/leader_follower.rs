@@ -304,7 +304,8 @@ fn check_refuses_a_leader_follower_controller_whose_robot_follows_no_one() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("process c") && stderr.contains("follows no robot"),
+        // The file, the line of the process's table, the process and why.
+        stderr.contains("lf-no-leader.toml:7: process.c") && stderr.contains("follows no robot"),
         "{stderr}"
     );
 }
