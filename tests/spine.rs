@@ -256,7 +256,8 @@ fn bad_manifests_are_rejected_naming_file_line_and_key() {
         "expected the invalid-* fixtures in {dir:?}"
     );
     for path in fixtures {
-        let text = std::fs::read_to_string(&path).unwrap();
+        // Lossy: one fixture is invalid UTF-8 on purpose (its first line is not).
+        let text = String::from_utf8_lossy(&std::fs::read(&path).unwrap()).into_owned();
         let expect = text
             .lines()
             .next()
