@@ -434,3 +434,72 @@ fn a_stalled_estimator_starts_over_from_a_detection_and_its_follower_recovers() 
     }
     assert_recovers(&run);
 }
+
+/// A process stopped and continued while it waits for a message carries on:
+/// on the continue the kernel fails a socket wait that has a timeout with
+/// EINTR (signal(7)), even without a handler, and that is no error (the
+/// lockstep simulator, stopped in its wait for the recorder, died of it).
+/// `echelon echo` spends its life in that wait. A termination signal still
+/// ends it.
+#[test]
+fn a_process_stopped_and_continued_in_a_wait_carries_on() {
+    let domain = unique_domain("stopwait");
+    let rt = test_runtime(&domain, "stopwait-driver");
+    let mut ticks = rt.publish(&names::CLOCK.name()).unwrap();
+    let probe = rt.subscribe(&names::CLOCK.name()).unwrap();
+    let mut echo = std::process::Command::new(support::echelon())
+        .args(["echo", "sim/clock", "--json", "--domain", domain.name()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, lines) = std::sync::mpsc::channel::<String>();
+    let stdout = echo.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = tx.send(line);
+        }
+    });
+    assert!(
+        wait_until(TIMEOUT, || probe.port_counts().1 >= 2),
+        "echo never subscribed"
+    );
+    let pid = echo.id() as i32;
+    for _ in 0..5 {
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
+        // The stop and the run between are the disturbance, not waits.
+        std::thread::sleep(Duration::from_millis(30));
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut step = 0;
+    let printed = wait_until(TIMEOUT, || {
+        step += 1;
+        let tick = Tick {
+            header: interfaces::msg::Header::new(step),
+            step,
+            period_ns: 1,
+        };
+        ticks.publish(&tick).unwrap();
+        lines.try_iter().next().is_some() || echo.try_wait().unwrap().is_some()
+    });
+    let alive = echo.try_wait().unwrap().is_none();
+    let mut stderr = String::new();
+    if !alive {
+        use std::io::Read;
+        let _ = echo.stderr.take().unwrap().read_to_string(&mut stderr);
+    }
+    assert!(
+        alive && printed,
+        "echo did not carry on after a stop and a continue: {stderr}"
+    );
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    assert!(
+        wait_until(TIMEOUT, || echo.try_wait().unwrap().is_some()),
+        "echo did not end on SIGINT"
+    );
+}

@@ -211,7 +211,7 @@ pub fn run(
                     let behind = sim.steps_behind(now);
                     if behind > 0 {
                         tracing::warn!(
-                            "t = {:.3} s: {behind} step(s) ({:.3} s) behind the wall clock (the simulator did not run): skipped them, the robots stood still",
+                            "t = {:.3} s: {behind} step(s) ({:.3} s) behind the wall clock (the simulator did not run in time): skipped them, the robots stood still",
                             sim.elapsed_s(),
                             (behind * sim.step_ns()) as f64 * 1e-9
                         );

@@ -374,6 +374,11 @@ impl SignalPipe {
         self.received.load(Ordering::SeqCst)
     }
 
+    /// The flag behind [`Self::pending`], for waits outside the loop.
+    pub(super) fn flag(&self) -> std::sync::Arc<AtomicBool> {
+        self.received.clone()
+    }
+
     /// True (once per signal) if SIGINT or SIGTERM arrived; drains the pipe
     /// first if `pipe_readable`. The handler sets the flag before it writes
     /// the pipe, so a signal is never missed: either the flag is seen here, or

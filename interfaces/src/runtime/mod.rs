@@ -200,7 +200,7 @@ impl Runtime {
         let listener = retry_port(topic, "create a listener", || {
             event.listener_builder().create()
         })?;
-        Ok(Subscription::new(polled, listener))
+        Ok(Subscription::new(polled, listener, self.signals.flag()))
     }
 
     /// Subscribes to `topic` without a listener: nothing wakes this process when

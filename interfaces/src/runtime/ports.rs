@@ -6,7 +6,10 @@
 
 use std::fmt::Debug;
 
-use iceoryx2::port::listener::Listener;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -283,6 +286,9 @@ impl<T: Message + Debug> PolledSubscription<T> {
 pub struct Subscription<T: Message + Debug> {
     polled: PolledSubscription<T>,
     listener: Listener<ipc::Service>,
+    /// Set by SIGINT/SIGTERM (the runtime's signal flag): what tells an
+    /// interrupted wait to end rather than go on.
+    terminating: Arc<AtomicBool>,
 }
 
 impl<T: Message + Debug> std::ops::Deref for Subscription<T> {
@@ -293,8 +299,16 @@ impl<T: Message + Debug> std::ops::Deref for Subscription<T> {
 }
 
 impl<T: Message + Debug> Subscription<T> {
-    pub(super) fn new(polled: PolledSubscription<T>, listener: Listener<ipc::Service>) -> Self {
-        Subscription { polled, listener }
+    pub(super) fn new(
+        polled: PolledSubscription<T>,
+        listener: Listener<ipc::Service>,
+        terminating: Arc<AtomicBool>,
+    ) -> Self {
+        Subscription {
+            polled,
+            listener,
+            terminating,
+        }
     }
 
     /// Drains the queue into `f` and, if nothing stamped `stamp_ns` or later has
@@ -342,18 +356,27 @@ impl<T: Message + Debug> Subscription<T> {
     /// For tools and tests; nodes wait in the event loop instead. A zero
     /// timeout only looks: iceoryx2's socket-based wait would take it as
     /// "forever" (`SO_RCVTIMEO` 0).
+    ///
+    /// A wait interrupted by a signal returns early: with an error after
+    /// SIGINT or SIGTERM (the caller is being stopped), with `false` after any
+    /// other, since the caller looks again anyway. That is what a process
+    /// stopped and continued in the wait (SIGSTOP, SIGCONT) sees: Linux fails
+    /// a socket wait with a timeout with EINTR on the continue, handler or
+    /// not (signal(7)), and a stall is no reason to fail.
     pub fn wait_for_wakeup(&self, timeout: std::time::Duration) -> Result<bool, RuntimeError> {
         let mut woke = false;
-        if timeout < std::time::Duration::from_micros(1) {
-            self.listener
-                .try_wait(|_| woke = true)
-                .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+        let waited = if timeout < std::time::Duration::from_micros(1) {
+            self.listener.try_wait(|_| woke = true)
         } else {
-            self.listener
-                .timed_wait(|_| woke = true, timeout)
-                .map_err(|e| RuntimeError::port(&self.topic, "wait", e))?;
+            self.listener.timed_wait(|_| woke = true, timeout)
+        };
+        match waited {
+            Ok(_) => Ok(woke),
+            Err(ListenerWaitError::InterruptSignal) if !self.terminating.load(Ordering::SeqCst) => {
+                Ok(woke)
+            }
+            Err(e) => Err(RuntimeError::port(&self.topic, "wait", e)),
         }
-        Ok(woke)
     }
 
     pub fn listener(&self) -> &Listener<ipc::Service> {
