@@ -357,12 +357,13 @@ impl<T: Message + Debug> Subscription<T> {
     /// timeout only looks: iceoryx2's socket-based wait would take it as
     /// "forever" (`SO_RCVTIMEO` 0).
     ///
-    /// A wait interrupted by a signal returns early: with an error after
-    /// SIGINT or SIGTERM (the caller is being stopped), with `false` after any
-    /// other, since the caller looks again anyway. That is what a process
-    /// stopped and continued in the wait (SIGSTOP, SIGCONT) sees: Linux fails
-    /// a socket wait with a timeout with EINTR on the continue, handler or
-    /// not (signal(7)), and a stall is no reason to fail.
+    /// After SIGINT or SIGTERM (the caller is being stopped) it fails, at once
+    /// if the signal interrupted it, else when it returns. A wait interrupted
+    /// by any other signal returns early with what it has, since the caller
+    /// looks again anyway. That is what a process stopped and continued in the
+    /// wait (SIGSTOP, SIGCONT) sees: Linux fails a socket wait with a timeout
+    /// with EINTR on the continue, handler or not (signal(7)), and a stall is
+    /// no reason to fail.
     pub fn wait_for_wakeup(&self, timeout: std::time::Duration) -> Result<bool, RuntimeError> {
         let mut woke = false;
         let waited = if timeout < std::time::Duration::from_micros(1) {
@@ -370,11 +371,14 @@ impl<T: Message + Debug> Subscription<T> {
         } else {
             self.listener.timed_wait(|_| woke = true, timeout)
         };
+        // SIGINT/SIGTERM may have gone to another thread and left this wait
+        // alone: the flag, not the error, says whether it came.
+        let terminating = self.terminating.load(Ordering::SeqCst);
         match waited {
-            Ok(_) => Ok(woke),
-            Err(ListenerWaitError::InterruptSignal) if !self.terminating.load(Ordering::SeqCst) => {
-                Ok(woke)
-            }
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) if terminating => Err(
+                RuntimeError::port(&self.topic, "wait", ListenerWaitError::InterruptSignal),
+            ),
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(woke),
             Err(e) => Err(RuntimeError::port(&self.topic, "wait", e)),
         }
     }
