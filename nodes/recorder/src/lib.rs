@@ -458,7 +458,20 @@ impl Recording<FileSink> {
                     let rec = Self::on_file(&path, file, setup, options, segment)?;
                     return Ok((rec, segment, path));
                 }
-                Err(RecordError::Exists { .. }) => continue,
+                // An earlier recorder's segment: the next one is ours.
+                Err(RecordError::Exists { .. }) if path.is_file() => continue,
+                // A directory (or a device) is no segment: say what it is.
+                Err(RecordError::Exists { .. }) => {
+                    let source = File::options()
+                        .append(true)
+                        .open(&path)
+                        .err()
+                        .unwrap_or_else(|| std::io::Error::other("not a regular file"));
+                    return Err(RecordError::Create {
+                        path: path.display().to_string(),
+                        source,
+                    });
+                }
                 Err(e) => return Err(e),
             }
         }
@@ -761,11 +774,11 @@ pub fn segment_path(first: &Path, segment: u32) -> PathBuf {
 }
 
 /// The segments of the run at `first` on disk, in order: from `first` up to
-/// the first number missing.
+/// the first number missing (only files: a directory is no segment).
 pub fn existing_segments(first: &Path) -> Vec<PathBuf> {
     (0..MAX_SEGMENTS)
         .map(|n| segment_path(first, n))
-        .take_while(|p| p.exists())
+        .take_while(|p| p.is_file())
         .collect()
 }
 

@@ -1433,3 +1433,48 @@ fn lengths_inside_a_record_are_checked_before_it_is_parsed() {
         "{stop}"
     );
 }
+
+/// A restart writes the next segment beside the first; a path that is a
+/// directory is refused with the system's reason, never taken for an
+/// earlier segment (and nothing is created beside it).
+#[test]
+fn segments_are_created_beside_the_first_and_a_directory_is_refused() {
+    let dir =
+        std::env::temp_dir().join(format!("echelon-recorder-segments-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let first = dir.join("run.mcap");
+    let options = RecordingOptions::default();
+    for expected in 0..3u32 {
+        let (rec, segment, path) = Recording::create_segment(&first, &setup(), &options).unwrap();
+        assert_eq!(segment, expected);
+        assert_eq!(path, segment_path(&first, expected));
+        rec.finish_file().unwrap();
+    }
+    assert_eq!(dir.join("run.2.mcap"), segment_path(&first, 2));
+    assert_eq!(existing_segments(&first).len(), 3);
+    // Segment 1's metadata says so.
+    let bytes = std::fs::read(segment_path(&first, 1)).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let meta = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+    assert_eq!(meta.metadata[SEGMENT_KEY], "1");
+    // An existing file is never truncated by `create`.
+    let before = std::fs::read(&first).unwrap();
+    assert!(matches!(
+        Recording::create(&first, &setup()),
+        Err(RecordError::Exists { .. })
+    ));
+    assert_eq!(std::fs::read(&first).unwrap(), before);
+
+    let taken = dir.join("taken");
+    std::fs::create_dir_all(&taken).unwrap();
+    let Err(e) = Recording::create_segment(&taken, &setup(), &options) else {
+        panic!("recorded onto a directory");
+    };
+    assert!(e.to_string().contains("Is a directory"), "{e}");
+    assert!(existing_segments(&taken).is_empty());
+    assert!(
+        !segment_path(&taken, 1).exists(),
+        "a segment beside a directory"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
