@@ -458,20 +458,9 @@ impl Recording<FileSink> {
                     let rec = Self::on_file(&path, file, setup, options, segment)?;
                     return Ok((rec, segment, path));
                 }
-                // An earlier recorder's segment: the next one is ours.
-                Err(RecordError::Exists { .. }) if path.is_file() => continue,
-                // A directory (or a device) is no segment: say what it is.
-                Err(RecordError::Exists { .. }) => {
-                    let source = File::options()
-                        .append(true)
-                        .open(&path)
-                        .err()
-                        .unwrap_or_else(|| std::io::Error::other("not a regular file"));
-                    return Err(RecordError::Create {
-                        path: path.display().to_string(),
-                        source,
-                    });
-                }
+                // An earlier recorder's segment (`create_new` says so of a
+                // regular file only): the next one is ours.
+                Err(RecordError::Exists { .. }) => continue,
                 Err(e) => return Err(e),
             }
         }
