@@ -458,6 +458,8 @@ impl Recording<FileSink> {
                     let rec = Self::on_file(&path, file, setup, options, segment)?;
                     return Ok((rec, segment, path));
                 }
+                // An earlier recorder's segment (`create_new` says so of a
+                // regular file only): the next one is ours.
                 Err(RecordError::Exists { .. }) => continue,
                 Err(e) => return Err(e),
             }
@@ -761,11 +763,11 @@ pub fn segment_path(first: &Path, segment: u32) -> PathBuf {
 }
 
 /// The segments of the run at `first` on disk, in order: from `first` up to
-/// the first number missing.
+/// the first number missing (only files: a directory is no segment).
 pub fn existing_segments(first: &Path) -> Vec<PathBuf> {
     (0..MAX_SEGMENTS)
         .map(|n| segment_path(first, n))
-        .take_while(|p| p.exists())
+        .take_while(|p| p.is_file())
         .collect()
 }
 
