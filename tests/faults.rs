@@ -18,24 +18,23 @@
 //!   and the followers are back in formation.
 //!
 //! Runs are short stretches (the fault at 16 s, after the followers have
-//! converged). The real-time half is `#[ignore]`d in the default run: on a
-//! 2-core machine running other suites beside it, a real-time stack misses
-//! deadlines for reasons that are not the fault's, and one such case failed
-//! under a load average of 9 that passed alone. Run it on a quiet machine:
-//! `cargo test -p echelon --test stack faults::realtime -- --ignored`
-//! (about 12 minutes; its cases run one at a time, under a lock). The
-//! simulator's and the reconstructor's real-time stalls are also covered in
-//! the default run by `tests/stall.rs`.
+//! converged), and the lockstep half runs in parallel. A real-time case has
+//! the machine to itself while its stack runs (`support::machine::alone`): on
+//! a 2-core machine a lockstep stack beside it takes a core's worth of time,
+//! and the real-time stack then misses deadlines for reasons that are not the
+//! fault's (one case failed so under a load average of 9 and passed alone).
+//! The simulator's, the reconstructor's and the estimator's real-time stalls
+//! are measured more closely in `tests/stall.rs`.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Mutex, OnceLock};
+use std::sync::OnceLock;
 use std::time::Duration;
 
 use interfaces::topic::names;
 
 use crate::distributed::{endpoints, free_ports, messages, scratch_dir};
-use crate::support::{self, LaunchedStack, pid_alive, unique_domain, wait_until};
+use crate::support::{self, LaunchedStack, machine, pid_alive, unique_domain, wait_until};
 
 /// When the fault strikes, s of stack time: the followers converge in about
 /// 9 and 14 s.
@@ -58,9 +57,6 @@ const RUN_S: f64 = 46.0;
 const RUN_TIMEOUT: Duration = Duration::from_secs(600);
 const FLEXIBLE: &str = "launch/sim/flexible.toml";
 const DISTRIBUTED: &str = "launch/sim/flexible_distributed.toml";
-
-/// One real-time stack at a time: see the module doc.
-static REALTIME: Mutex<()> = Mutex::new(());
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Fault {
@@ -334,7 +330,7 @@ fn assert_recovered(
 /// The fault of an algorithm process or a bridge: restarted (or resumed),
 /// the run finishes, nobody collides, and the formation recovers.
 fn survives(process: &str, fault: Fault, mode: Mode) {
-    let _one = (mode == Mode::Realtime).then(|| REALTIME.lock().unwrap_or_else(|e| e.into_inner()));
+    let _alone = (mode == Mode::Realtime).then(machine::alone);
     let run = run(process, fault, mode);
     assert!(run.success, "the stack failed: {:#?}", run.log);
     if fault == Fault::Kill {
@@ -359,7 +355,7 @@ fn survives(process: &str, fault: Fault, mode: Mode) {
 /// The simulator killed: the stack ends, exit code 1, the recording finished
 /// and ending where the simulator died.
 fn simulator_killed(mode: Mode) {
-    let _one = (mode == Mode::Realtime).then(|| REALTIME.lock().unwrap_or_else(|e| e.into_inner()));
+    let _alone = (mode == Mode::Realtime).then(machine::alone);
     let run = run("sim", Fault::Kill, mode);
     assert_eq!(run.code, Some(1), "{:#?}", run.log);
     let recording = read(&run);
@@ -379,7 +375,6 @@ fn lockstep_simulator_killed_ends_the_stack_with_a_finished_recording() {
 }
 
 #[test]
-#[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
 fn realtime_simulator_killed_ends_the_stack_with_a_finished_recording() {
     simulator_killed(Mode::Realtime);
 }
@@ -436,7 +431,7 @@ fn unnamed_holes(recording: &echelon::report::Recording, mode: Mode) -> Vec<(u64
 /// the report names the gap between the segments, and nothing else of the
 /// run is missing, from its first step to its last.
 fn recorder_killed(mode: Mode) {
-    let _one = (mode == Mode::Realtime).then(|| REALTIME.lock().unwrap_or_else(|e| e.into_inner()));
+    let _alone = (mode == Mode::Realtime).then(machine::alone);
     let run = run("recorder", Fault::Kill, mode);
     assert!(run.success, "the stack failed: {:#?}", run.log);
     let recording = read(&run);
@@ -468,7 +463,6 @@ fn lockstep_recorder_killed_records_on_in_a_named_next_segment() {
 }
 
 #[test]
-#[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
 fn realtime_recorder_killed_records_on_in_a_named_next_segment() {
     recorder_killed(Mode::Realtime);
 }
@@ -495,9 +489,8 @@ fn lockstep_recorder_paused_loses_nothing() {
 /// The recorder paused in real time: the stack does not wait for it; what
 /// its queues could not hold is lost, and must be named.
 #[test]
-#[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
 fn realtime_recorder_paused_loses_nothing_unnamed() {
-    let _one = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _alone = machine::alone();
     let run = run("recorder", Fault::Pause, Mode::Realtime);
     assert!(run.success, "the stack failed: {:#?}", run.log);
     let recording = read(&run);
@@ -511,7 +504,6 @@ fn realtime_recorder_paused_loses_nothing_unnamed() {
 }
 
 #[test]
-#[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
 fn realtime_simulator_paused_every_robot_moves_again() {
     survives("sim", Fault::Pause, Mode::Realtime);
 }
@@ -532,38 +524,26 @@ macro_rules! survival {
 survival! {
     lockstep_estimator_killed_is_restarted_and_recovers: "f1-estimator", Kill, Lockstep;
     lockstep_estimator_paused_recovers: "f1-estimator", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_estimator_killed_is_restarted_and_recovers: "f1-estimator", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_estimator_paused_recovers: "f1-estimator", Pause, Realtime;
     lockstep_reconstructor_killed_is_restarted_and_recovers: "f1-reconstructor", Kill, Lockstep;
     lockstep_reconstructor_paused_recovers: "f1-reconstructor", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_reconstructor_killed_is_restarted_and_recovers: "f1-reconstructor", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_reconstructor_paused_recovers: "f1-reconstructor", Pause, Realtime;
     lockstep_reference_killed_is_restarted_and_recovers: "f1-reference", Kill, Lockstep;
     lockstep_reference_paused_recovers: "f1-reference", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_reference_killed_is_restarted_and_recovers: "f1-reference", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_reference_paused_recovers: "f1-reference", Pause, Realtime;
     lockstep_follower_controller_killed_is_restarted_and_recovers: "f1-controller", Kill, Lockstep;
     lockstep_follower_controller_paused_recovers: "f1-controller", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_follower_controller_killed_is_restarted_and_recovers: "f1-controller", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_follower_controller_paused_recovers: "f1-controller", Pause, Realtime;
     lockstep_leader_controller_killed_is_restarted_and_recovers: "leader-controller", Kill, Lockstep;
     lockstep_leader_controller_paused_recovers: "leader-controller", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_leader_controller_killed_is_restarted_and_recovers: "leader-controller", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_leader_controller_paused_recovers: "leader-controller", Pause, Realtime;
     lockstep_bridge_killed_is_restarted_and_recovers: "f1-bridge", Kill, Lockstep;
     lockstep_bridge_paused_recovers: "f1-bridge", Pause, Lockstep;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_bridge_killed_is_restarted_and_recovers: "f1-bridge", Kill, Realtime;
-    #[ignore = "real time: run with --ignored, on a quiet machine (see the module doc)"]
     realtime_bridge_paused_recovers: "f1-bridge", Pause, Realtime;
 }

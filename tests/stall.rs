@@ -11,7 +11,7 @@ use interfaces::msg::Tick;
 use interfaces::runtime::{Domain, Subscription, monotonic_ns};
 use interfaces::topic::names;
 
-use crate::support::{self, LaunchedStack, test_runtime, unique_domain, wait_until};
+use crate::support::{self, LaunchedStack, machine, test_runtime, unique_domain, wait_until};
 
 /// A failure bound only.
 const TIMEOUT: Duration = Duration::from_secs(180);
@@ -117,6 +117,8 @@ fn wait_for_stack_time(stack: &mut LaunchedStack, domain: &Domain, t_s: f64) -> 
 /// Runs Table 5.1 in real time, recorded, and stops `process` for [`STALL`]
 /// once the stack's clock passes [`STALL_AT_S`].
 fn realtime_stall(process: &str, tag: &str) -> Stalled {
+    // Timing is what is asserted: no other stack of the suite runs beside it.
+    let _alone = machine::alone();
     let dir = scratch(tag);
     let path = dir.join("run.mcap");
     let domain = unique_domain(tag);

@@ -2,6 +2,7 @@
 //! conditions with deadlines (never sleeping for a fixed time).
 
 pub mod alloc;
+pub mod machine;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -28,25 +29,34 @@ pub fn fixture(rel: &str) -> PathBuf {
 }
 
 /// A domain no other test (or stack) uses; its shared memory is removed when
-/// the guard drops (declare it first in a test, so it drops last).
+/// the guard drops (declare it first in a test, so it drops last). It holds
+/// the test's turn on the machine (see [`machine`]).
 pub fn unique_domain(tag: &str) -> TestDomain {
     static NEXT: AtomicU32 = AtomicU32::new(0);
+    let turn = machine::share();
     let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
+    TestDomain {
+        domain: Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap(),
+        _turn: turn,
+    }
 }
 
-pub struct TestDomain(Domain);
+pub struct TestDomain {
+    domain: Domain,
+    /// Released after the domain's resources are removed.
+    _turn: Option<machine::Shared>,
+}
 
 impl std::ops::Deref for TestDomain {
     type Target = Domain;
     fn deref(&self) -> &Domain {
-        &self.0
+        &self.domain
     }
 }
 
 impl Drop for TestDomain {
     fn drop(&mut self) {
-        let _ = self.0.remove_resources();
+        let _ = self.domain.remove_resources();
     }
 }
 
