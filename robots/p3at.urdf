@@ -23,7 +23,7 @@
             noise stddev 0.01 m for the Hokuyo's +-30 mm accuracy (3 sigma).
     [ZED]   Stereolabs support article 360007395634: HD720 FOV 85 x 54 deg,
             baseline 0.12 m, sharp from 0.28 m.
-    [T5.2]  The thesis, Table 5.2 (the Pioneer experiment, ALGORITHMS.md §5):
+    [T5.2]  The thesis, Table 5.2 (the Pioneer experiment, docs/algorithms.md §5):
             camera 0.5-6 m, Ts = 33.3 ms, range sigma 0.05 m, bearing and
             heading sigma 0.5 deg.
     [GZDD]  gazebosim/gz-sim src/systems/diff_drive/DiffDrive.hh: the

@@ -1,7 +1,7 @@
 //! Table 4.1 as users run it: `echelon launch launch/sim/leader_follower.toml`,
 //! the snake formation leader → f1 → f2 through the chapter 4 maze on the real
 //! multi-process stack in lockstep, recorded, and asserted on the recording
-//! against what the thesis reports (ALGORITHMS §6, chapter 4), and run twice for
+//! against what the thesis reports (docs/algorithms.md §6, chapter 4), and run twice for
 //! determinism.
 
 use controller::leader_follower::ConditionReport;

@@ -1,6 +1,6 @@
 //! Table 5.1 as users run it: `echelon launch launch/sim/flexible.toml`, the
 //! whole multi-process stack in lockstep, recorded; asserted on the recording
-//! (ALGORITHMS §6: what the thesis reports), and run twice for determinism.
+//! (docs/algorithms.md §6: what the thesis reports), and run twice for determinism.
 
 use std::time::Duration;
 
@@ -43,7 +43,7 @@ pub fn run_recorded(rel: &str, tag: &str, path: &std::path::Path) -> Vec<String>
     stack.log.clone()
 }
 
-/// What the thesis reports for Table 5.1 (ALGORITHMS §6), as bounds on a
+/// What the thesis reports for Table 5.1 (docs/algorithms.md §6), as bounds on a
 /// run's report: no collision, clearances, the P3-AT's limits, convergence,
 /// formation accuracy and the estimator's error. The distributed run must
 /// meet them too.

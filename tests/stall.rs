@@ -172,7 +172,7 @@ fn rec_time_s(rec: &Recording, stamp_ns: u64) -> f64 {
 }
 
 /// Follower `name`'s formation error samples (time s, error m), against its
-/// slot on the leader's true path (ALGORITHMS §6, as `echelon report` does).
+/// slot on the leader's true path (docs/algorithms.md §6, as `echelon report` does).
 fn formation_error(rec: &Recording, name: &str, slot: Slot) -> Vec<(f64, f64)> {
     let manifest = rec.manifest.as_ref().expect("no manifest in the recording");
     let index = |n: &str| manifest.robots.keys().position(|k| k == n).unwrap();

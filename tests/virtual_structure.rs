@@ -1,7 +1,7 @@
 //! Table 3.1 as users run it: `echelon launch launch/sim/virtual_structure.toml`,
 //! five virtual-structure controllers, the virtual leader, the simulator and the
 //! recorder as separate processes in lockstep; asserted on the recording
-//! (ALGORITHMS §6, chapter 3). The Fig. 3.7 ablation
+//! (docs/algorithms.md §6, chapter 3). The Fig. 3.7 ablation
 //! (`virtual_structure_no_bands.toml`) runs beside it in a domain of its own, so
 //! the two cost the wall time of one; Table 3.1 runs twice, for determinism.
 

@@ -1,4 +1,4 @@
-//! SE(2) geometry in the conventions of ALGORITHMS §0.
+//! SE(2) geometry in the conventions of docs/algorithms.md §0.
 //!
 //! Frames: `{g}` global, `{i}` a robot's body frame (x forward, y left). A [`Pose2`]
 //! `(x, y, θ)` is the pose of a frame in its parent frame; angles are radians and every
@@ -12,7 +12,7 @@ use core::f64::consts::{PI, TAU};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
-/// Wraps an angle to (−π, π] (ALGORITHMS §0).
+/// Wraps an angle to (−π, π] (docs/algorithms.md §0).
 ///
 /// `+π` stays `+π` and `−π` maps to `+π`, so the result is unique for every direction.
 /// Angles already in range are returned bit for bit, which makes the function exactly
@@ -34,7 +34,7 @@ pub fn angle_diff(a: f64, b: f64) -> f64 {
     wrap_angle(a - b)
 }
 
-/// R(θ) of ALGORITHMS §0: `[[cos θ, sin θ, 0], [−sin θ, cos θ, 0], [0, 0, 1]]`.
+/// R(θ) of docs/algorithms.md §0: `[[cos θ, sin θ, 0], [−sin θ, cos θ, 0], [0, 0, 1]]`.
 ///
 /// It *expresses* a `{g}` vector in a frame rotated by θ (the passive rotation; note the
 /// sign), e.g. `ᶠx_l = R(θ_f)(x_l − x_f)` in eq. (5.19).
@@ -149,7 +149,7 @@ impl Pose2 {
     }
 }
 
-/// Weighted circular mean of angles: `atan2(Σ wᵢ sin aᵢ, Σ wᵢ cos aᵢ)` (ALGORITHMS §5,
+/// Weighted circular mean of angles: `atan2(Σ wᵢ sin aᵢ, Σ wᵢ cos aᵢ)` (docs/algorithms.md §5,
 /// step 5, the heading of the particle-filter estimate).
 ///
 /// Takes any two iterables (slices via `.iter().copied()`), so it runs without

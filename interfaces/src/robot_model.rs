@@ -1,4 +1,4 @@
-//! The robot model of ALGORITHMS §1 (eqs. 3.1, 4.1, 5.1, 5.2, Lemma 5.3).
+//! The robot model of docs/algorithms.md §1 (eqs. 3.1, 4.1, 5.1, 5.2, Lemma 5.3).
 //!
 //! Unicycle kinematics ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω driven by a differential drive
 //! `[v, ω]ᵀ = B (u_w + w)`. One step function, [`diff_drive_step`] = f(x, u_w, w), serves
@@ -97,7 +97,7 @@ impl DiffDrive {
         }
     }
 
-    /// `u_w = B⁻¹ [v, ω]ᵀ`: v_left = v − ωd/2, v_right = v + ωd/2 (ALGORITHMS §1).
+    /// `u_w = B⁻¹ [v, ω]ᵀ`: v_left = v − ωd/2, v_right = v + ωd/2 (docs/algorithms.md §1).
     #[inline]
     pub fn wheels_from_body(&self, b: BodyVelocity) -> WheelSpeeds {
         let half = 0.5 * b.omega_radps * self.track_m;
@@ -158,7 +158,7 @@ impl VelocityLimits {
         }
     }
 
-    /// Clamps each component to its limit (`sat` of ALGORITHMS §0, per component: the
+    /// Clamps each component to its limit (`sat` of docs/algorithms.md §0, per component: the
     /// heading of the command is not preserved, as in the thesis). A NaN component
     /// becomes 0 (stop) before clamping, so a broken controller output cannot pass
     /// through; ±∞ saturate like any large value.
@@ -219,7 +219,7 @@ pub(crate) fn sinc(u: f64) -> f64 {
 
 /// One step of the unicycle with `vel` held over `[t_{k−1}, t_k)`, `Ts = ts_s`: the
 /// exact discretisation of Lemma 5.3, eq. (5.8), with the Δy typo fixed as in
-/// ALGORITHMS §1:
+/// docs/algorithms.md §1:
 ///
 /// - θ_k = θ_{k−1} + Ts ω
 /// - ω ≠ 0: Δx = (v/ω)(sin θ_k − sin θ_{k−1}), Δy = (v/ω)(cos θ_{k−1} − cos θ_k)
@@ -233,7 +233,7 @@ pub(crate) fn sinc(u: f64) -> f64 {
 /// heading is wrapped to (−π, π].
 #[inline]
 pub fn unicycle_step(pose: &Pose2, vel: BodyVelocity, ts_s: f64) -> Pose2 {
-    // Lemma 5.3, eq. (5.8) (Δy typo fixed, ALGORITHMS §1 Note), sum-to-product form.
+    // Lemma 5.3, eq. (5.8) (Δy typo fixed, docs/algorithms.md §1 Note), sum-to-product form.
     let half = 0.5 * vel.omega_radps * ts_s;
     let chord = vel.v_mps * ts_s * sinc(half);
     let (s, c) = (pose.theta + half).sin_cos();
@@ -244,7 +244,7 @@ pub fn unicycle_step(pose: &Pose2, vel: BodyVelocity, ts_s: f64) -> Pose2 {
     }
 }
 
-/// f(x, u_w, w) of ALGORITHMS §1 / eq. (5.1): the wheel noise `noise` is added to the
+/// f(x, u_w, w) of docs/algorithms.md §1 / eq. (5.1): the wheel noise `noise` is added to the
 /// wheel speeds *before* B, then the pose is stepped by [`unicycle_step`]. No
 /// saturation here: this is the plant, limits belong to whoever issues commands.
 #[inline]
@@ -275,7 +275,7 @@ mod tests {
         );
     }
 
-    /// Lemma 5.3 exactly as printed in ALGORITHMS §1 (typo fixed), for comparison.
+    /// Lemma 5.3 exactly as printed in docs/algorithms.md §1 (typo fixed), for comparison.
     fn lemma_5_3_literal(p: &Pose2, v: f64, w: f64, ts: f64) -> Pose2 {
         let th1 = p.theta + ts * w;
         let (dx, dy) = if w == 0.0 {

@@ -1,8 +1,8 @@
 //! The chapter 4 conditions of `echelon check`: for every `leader_follower`
 //! controller, (4.10) with k_p = 0.2785 (with the thesis's ξ_α and the corrected
 //! one), the Theorem 4.1 convergence sets, (4.13) and Algorithm 4.1's k_αo bound
-//! (ALGORITHMS §4). Broken conditions are warnings, never errors: the controller
-//! saturates every command (ALGORITHMS §4: warn, do not reject).
+//! (docs/algorithms.md §4). Broken conditions are warnings, never errors: the controller
+//! saturates every command (docs/algorithms.md §4: warn, do not reject).
 
 use controller::leader_follower::ConditionReport;
 

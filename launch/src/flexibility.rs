@@ -1,6 +1,6 @@
 //! `echelon flexibility FILE` and the Theorem 5.2 check of `echelon check`:
 //! which constant leader curvatures the manifest's formation can hold
-//! (Definition 5.1, Theorems 5.1 and 5.2, ALGORITHMS §5), and whether the
+//! (Definition 5.1, Theorems 5.1 and 5.2, docs/algorithms.md §5), and whether the
 //! leader's path stays inside the flexible range.
 //!
 //! The formation comes from the followers' `reference` processes

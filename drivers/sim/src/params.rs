@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimParams {
-    /// Simulation step = control period Ts (ALGORITHMS §0: 33.3 ms).
+    /// Simulation step = control period Ts (docs/algorithms.md §0: 33.3 ms).
     #[serde(default = "default_step_s")]
     pub step_s: f64,
     /// Robots whose `{r}/cmd` the simulator waits for in lockstep (default:

@@ -86,7 +86,7 @@ code_enum! {
 }
 
 code_enum! {
-    /// The region of Definition 3.3 / 5.2, labelled by W (ALGORITHMS §2 Note).
+    /// The region of Definition 3.3 / 5.2, labelled by W (docs/algorithms.md §2 Note).
     Region: u8 {
         /// The strategy has no W (leader_follower, path, stopped).
         NotApplicable = 0,

@@ -311,7 +311,7 @@ pub struct Reference {
     pub pose: Pose2,
     /// v_r = v_l (1 − q_f ĉ) (m/s).
     pub v_mps: f64,
-    /// ω_r = v_l ĉ (rad/s; ALGORITHMS §5 Note, not the printed v_r ĉ).
+    /// ω_r = v_l ĉ (rad/s; docs/algorithms.md §5 Note, not the printed v_r ĉ).
     pub omega_radps: f64,
     /// ĉ, the estimated curvature of the leader's path at the slot's arc point (1/m).
     pub curvature_per_m: f64,
@@ -425,7 +425,7 @@ impl Serialize for Reference {
 
 /// A robot's global pose with its covariance, `{r}/pose`: the localisation stand-in
 /// (the AMCL of chapter 3's experiment), published by the simulator as truth plus noise
-/// (ALGORITHMS §3); the virtual-structure controller consumes it. Re-published for the
+/// (docs/algorithms.md §3); the virtual-structure controller consumes it. Re-published for the
 /// neighbours as `fleet/{n}/pose`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
@@ -450,7 +450,7 @@ message!(
 
 /// The virtual leader of chapter 3, `fleet/reference`: x_d = (x_d, y_d, θ_d) in `{g}`
 /// moving as a unicycle with (v, ω), published by the virtual-leader process once per
-/// tick. Each robot's slot is p_d,i = [x_d, y_d]ᵀ + R'(θ_d)ᵀ ˡp_i (ALGORITHMS §3).
+/// tick. Each robot's slot is p_d,i = [x_d, y_d]ᵀ + R'(θ_d)ᵀ ˡp_i (docs/algorithms.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
 #[type_name("echelon/FormationReference/v1")]

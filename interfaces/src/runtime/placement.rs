@@ -8,7 +8,7 @@ use crate::robot_model::{DiffDrive, VelocityLimits};
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotInfo {
     pub name: String,
-    /// Axle length d of ALGORITHMS §1 (B and B⁻¹).
+    /// Axle length d of docs/algorithms.md §1 (B and B⁻¹).
     pub drive: DiffDrive,
     /// The limits (5.2) every command is saturated to.
     pub limits: VelocityLimits,

@@ -1,4 +1,4 @@
-//! `echelon report RUN.mcap`: the numbers of ALGORITHMS §6 from a recording —
+//! `echelon report RUN.mcap`: the numbers of docs/algorithms.md §6 from a recording —
 //! formation error against the leader's *true* past path (chapter 5), or of the
 //! leader's true position in the follower's frame against ρ_d, α_d (chapter 4
 //! `leader_follower`), distances to
@@ -282,7 +282,7 @@ pub struct RobotReport {
     pub estimator_rmse_m: Option<f64>,
     /// Σ_k ‖u_k − u_{k−1}‖ with u = (v, l ω) of the commands (l of the
     /// virtual-structure controller, else 1 m): the chattering measure of the
-    /// Fig. 3.7 ablation (ALGORITHMS §3), m/s.
+    /// Fig. 3.7 ablation (docs/algorithms.md §3), m/s.
     pub input_total_variation: Option<f64>,
 }
 
@@ -564,7 +564,7 @@ pub fn analyse(rec: &Recording) -> Report {
 }
 
 /// Robots farther than this from every obstacle, on a path bent less than
-/// [`FREE_BEND_RAD`] between slot and leader, are in "free space" (ALGORITHMS §6:
+/// [`FREE_BEND_RAD`] between slot and leader, are in "free space" (docs/algorithms.md §6:
 /// fluctuations are expected only near obstacles and turns).
 pub const FREE_CLEARANCE_M: f64 = 1.2;
 pub const FREE_BEND_RAD: f64 = 0.15;

@@ -1,4 +1,4 @@
-//! The bounded constraint functions of ALGORITHMS §2 (chapters 3 and 5): the
+//! The bounded constraint functions of docs/algorithms.md §2 (chapters 3 and 5): the
 //! obstacle and inter-robot functions g_o, w_o, n, w_n (eqs. 3.3–3.6, 5.22, 5.23),
 //! connectivity c, w_c (3.7, 3.8), their products G and W (3.9, 5.24), the bounded
 //! potential ϕ (3.10, 5.25) and its gradient (3.17–3.19, 5.28), and the region
@@ -7,7 +7,7 @@
 //! Gradients are with respect to the robot's own position p, the other point q
 //! fixed. ∇G is the product rule Σ_j ∇f_j ∏_{i≠j} f_i, folded one factor at a
 //! time, never the thesis's G·Σ∇f_j/f_j, which divides by zero on a boundary
-//! (ALGORITHMS §2 Note).
+//! (docs/algorithms.md §2 Note).
 
 use interfaces::msg::Region;
 
@@ -48,7 +48,7 @@ fn ramp_slope(s: f64, w: f64) -> f64 {
 /// 5.22) or one inter-robot pair n_ik, w_n,ik (3.5, 3.6 / 5.23). `r` is the safe
 /// distance, `δ` the buffer in which g rises from 0 to 1, `µ` the transition band at
 /// the buffer's outer edge in which w rises from 0 to 1. µ = 0 makes w a step (the
-/// ablation of Fig. 3.7, ALGORITHMS §3).
+/// ablation of Fig. 3.7, docs/algorithms.md §3).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Separation {
     pub r_m: f64,
@@ -115,7 +115,7 @@ impl Separation {
         }
     }
 
-    /// The per-constraint gradient bound b_j of ALGORITHMS §2: 2/δ in the buffer
+    /// The per-constraint gradient bound b_j of docs/algorithms.md §2: 2/δ in the buffer
     /// outside the band, 2µ/δ² inside the band, 0 in the free zone (and below r, where
     /// the gradient is 0).
     #[inline]
@@ -225,7 +225,7 @@ impl Connectivity {
         }
     }
 
-    /// b_j of ALGORITHMS §2 for a link: 2/δ_c in the buffer beyond the band, 2µ_c/δ_c²
+    /// b_j of docs/algorithms.md §2 for a link: 2/δ_c in the buffer beyond the band, 2µ_c/δ_c²
     /// in the band, 0 in the free zone and beyond R.
     #[inline]
     pub fn gradient_bound(&self, d: f64) -> f64 {
@@ -305,7 +305,7 @@ impl Product {
     };
 
     /// `self · f`, by the product rule ∇(G f) = ∇G f + G ∇f: folding every factor
-    /// this way gives Σ_j ∇f_j ∏_{i≠j} f_i with no division (ALGORITHMS §2 Note).
+    /// this way gives Σ_j ∇f_j ∏_{i≠j} f_i with no division (docs/algorithms.md §2 Note).
     #[must_use]
     #[inline]
     pub fn times(self, f: Factor) -> Product {
@@ -320,7 +320,7 @@ impl Product {
         }
     }
 
-    /// The region of Definition 3.3 / 5.2, labelled by W (ALGORITHMS §2 Note).
+    /// The region of Definition 3.3 / 5.2, labelled by W (docs/algorithms.md §2 Note).
     pub fn zone(&self) -> Zone {
         Zone::of(self.g, self.w)
     }
@@ -400,7 +400,7 @@ impl Potential {
     }
 
     /// 1/(α γ^α), the largest |dϕ/dG| over G ≥ 0 (at G = 0): ‖∇ϕ‖ ≤ this · ‖∇G‖,
-    /// the factor of the thesis's input bounds (ALGORITHMS §3).
+    /// the factor of the thesis's input bounds (docs/algorithms.md §3).
     pub fn gradient_gain_bound(&self) -> f64 {
         1.0 / (self.alpha * self.gamma.powf(self.alpha))
     }
@@ -634,7 +634,7 @@ mod tests {
         assert_eq!(at(0.55).zone(), Zone::Dangerous);
         assert_eq!(at(0.4).zone(), Zone::Violated);
         // Definition 5.2 would call this "transition" (one robot in a µ band) although
-        // the obstacle is deep in its buffer; by W it is dangerous (ALGORITHMS §2 Note).
+        // the obstacle is deep in its buffer; by W it is dangerous (docs/algorithms.md §2 Note).
         let mixed = at(0.55).times(o.factor(p, [0.0, 0.7]));
         assert_eq!(mixed.zone(), Zone::Dangerous);
         assert_eq!(Zone::Violated.region(), Region::Dangerous);

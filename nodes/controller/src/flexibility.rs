@@ -7,7 +7,7 @@
 //!
 //! A slot is (p, q): for the rigid formations the rectangular slot ˡp = (p_r, q_r) of
 //! (5.4), p ahead of the leader; for the flexible one the curvilinear (p_f, q_f) of
-//! (5.6, 5.7), p_f the arc length *behind* the leader (ALGORITHMS §5), q left. The
+//! (5.6, 5.7), p_f the arc length *behind* the leader (docs/algorithms.md §5), q left. The
 //! theorems assume every robot has the same limits; the leader's own |v_l c| ≤ ω_max
 //! is part of every set.
 //!

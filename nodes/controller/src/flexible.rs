@@ -1,6 +1,6 @@
 //! Chapter 5's follower controller (§5.3.4): the reference-tracking law (5.21) in
 //! the safe region, the multi-objective law (5.26, 5.31) in the transition and
-//! dangerous regions, with the regions labelled by W (ALGORITHMS §2, §5).
+//! dangerous regions, with the regions labelled by W (docs/algorithms.md §2, §5).
 //!
 //! Everything is in the follower's body frame `{f}` at time t_k: the reference pose
 //! ᶠx_r from Algorithm 5.3, the nearest obstacle point and the neighbours' positions.
@@ -53,7 +53,7 @@ pub struct MultiObjectiveGains {
     pub rho: f64,
     /// k_f > 0, the gain on ∇ϕ.
     pub k_f: f64,
-    /// l > 0 (m): ω = u_y / l (ALGORITHMS §3 Note).
+    /// l > 0 (m): ω = u_y / l (docs/algorithms.md §3 Note).
     pub l_m: f64,
     pub potential: Potential,
 }
@@ -111,7 +111,7 @@ pub enum RateSource {
 /// ᶠp̂̇_r of eq. (5.31). The thesis differences two body-frame points; the previous
 /// one must first be re-expressed in the current frame with the odometry
 /// increment, or the difference also counts the follower's own motion
-/// (ALGORITHMS §5 Note). Ts is the difference of the two stamps.
+/// (docs/algorithms.md §5 Note). Ts is the difference of the two stamps.
 #[derive(Debug, Clone)]
 pub struct ReferenceRate {
     max_gap_ns: u64,

@@ -1,4 +1,4 @@
-//! The `leader_follower` strategy (thesis chapter 4, ALGORITHMS §4): a follower
+//! The `leader_follower` strategy (thesis chapter 4, docs/algorithms.md §4): a follower
 //! with a camera and a laser, no communication and no global pose, keeps its
 //! leader at range ρ_d and bearing α_d with the barrier-function law (4.7)–(4.9),
 //! under the multi-region obstacle avoidance of Algorithm 4.1, and reacts to a
@@ -7,7 +7,7 @@
 //! Pure (no IPC). The path following of Algorithm 4.2 (4.11, 4.12) and the
 //! avoidance (Algorithm 4.1) are the `path` strategy's ([`crate::path`]).
 //!
-//! Design choices beyond the thesis (ALGORITHMS §4 leaves them open):
+//! Design choices beyond the thesis (docs/algorithms.md §4 leaves them open):
 //! - between camera frames, and for up to `loss_after_s` without a detection, the
 //!   last seen leader position is kept in the odometry frame and re-expressed in the
 //!   current body frame (the follower's own motion is accounted for, the leader's
@@ -27,7 +27,7 @@ use interfaces::robot_model::BodyVelocity;
 use crate::obstacle::ObstaclePoint;
 use crate::path::{AvoidanceGains, FollowingGains, ObstacleRegion, Path, PathFollower, avoid};
 
-/// k_p of the tanh lemma: 0 ≤ |x| − x tanh(x/ε) ≤ k_p ε (ALGORITHMS §4, (4.10)).
+/// k_p of the tanh lemma: 0 ≤ |x| − x tanh(x/ε) ≤ k_p ε (docs/algorithms.md §4, (4.10)).
 pub const K_P: f64 = 0.2785;
 
 /// cos α is floored here in (4.9), so that a bearing near ±90° (outside any field of
@@ -188,7 +188,7 @@ impl Condition {
     }
 }
 
-/// The parameter conditions of chapter 4 for one follower, evaluated (ALGORITHMS §4).
+/// The parameter conditions of chapter 4 for one follower, evaluated (docs/algorithms.md §4).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConditionReport {
     /// ξ_α = min(sin α_min, sin α_max), as printed in (4.10).
@@ -288,7 +288,7 @@ impl ConditionReport {
         out
     }
 
-    /// What `echelon check` and the controller warn about (ALGORITHMS §4: warn, do
+    /// What `echelon check` and the controller warn about (docs/algorithms.md §4: warn, do
     /// not reject, and saturate).
     pub fn warnings(&self) -> Vec<String> {
         let mut out = Vec::new();
@@ -667,7 +667,7 @@ mod tests {
     const TS: f64 = 1.0 / 30.0;
     const TS_NS: u64 = 33_333_333;
 
-    /// Table 4.1 (ALGORITHMS §4).
+    /// Table 4.1 (docs/algorithms.md §4).
     fn table_4_1() -> LeaderFollowerConfig {
         let deg = f64::to_radians;
         LeaderFollowerConfig {
@@ -748,7 +748,7 @@ mod tests {
         let a = table_4_1().avoidance;
         for i in 0..=60 {
             let x = -3.0 + 6.0 * i as f64 / 60.0;
-            // Not across the breakpoints 0, ±α_od, where ∇B_αo jumps (ALGORITHMS §2).
+            // Not across the breakpoints 0, ±α_od, where ∇B_αo jumps (docs/algorithms.md §2).
             if x.abs() < 1e-4 || (x.abs() - a.alpha_od_rad).abs() < 1e-4 {
                 continue;
             }
@@ -796,7 +796,7 @@ mod tests {
         assert!(r.xi_alpha_printed < 0.0 && r.xi_alpha_corrected > 0.0);
         assert!(r.k_alpha_printed.holds(), "{:?}", r.k_alpha_printed);
         assert!(!r.k_alpha_corrected.holds(), "{:?}", r.k_alpha_corrected);
-        // ALGORITHMS §4: 0.7 > 0.436.
+        // docs/algorithms.md §4: 0.7 > 0.436.
         assert!((r.k_alpha_corrected.bound - 0.436).abs() < 5e-4);
         assert!(r.sets_inside);
         assert!(r.v_follow.holds() && r.omega_follow.holds());
@@ -815,7 +815,7 @@ mod tests {
         let r = ConditionReport::evaluate(&c.tracking, &c.following, &c.avoidance);
         assert!(r.k_rho.holds(), "{:?}", r.k_rho);
         assert!(r.k_alpha_printed.holds() && r.k_alpha_corrected.holds());
-        // ALGORITHMS §4: 0.39 ≤ 0.397.
+        // docs/algorithms.md §4: 0.39 ≤ 0.397.
         assert!((r.k_alpha_corrected.bound - 0.397).abs() < 5e-4);
         assert!(r.sets_inside && r.v_follow.holds() && r.omega_follow.holds());
         assert!(r.k_alpha_o.holds());
@@ -842,7 +842,7 @@ mod tests {
         assert!((rho.1 - edge(&t.rho, t.k_rho, t.delta_rho, t.rho.max)).abs() < 1e-9);
         assert!((alpha.1 - edge(&t.alpha, t.k_alpha, t.delta_alpha, t.alpha.max)).abs() < 1e-9);
         assert!((alpha.0 + alpha.1).abs() < 1e-12);
-        // What ALGORITHMS §4 quotes: (ρ_d − 0.025, ρ_d + 0.224) m, ±2.1°.
+        // What docs/algorithms.md §4 quotes: (ρ_d − 0.025, ρ_d + 0.224) m, ±2.1°.
         assert!((rho.0 - (1.5 - 0.025)).abs() < 5e-4, "{rho:?}");
         assert!((rho.1 - (1.5 + 0.224)).abs() < 5e-4, "{rho:?}");
         assert!((alpha.1.to_degrees() - 2.1).abs() < 0.05, "{alpha:?}");
@@ -1031,7 +1031,7 @@ mod tests {
 
     #[test]
     fn tracking_stays_inside_the_bounds_when_4_10_is_broken() {
-        // Table 4.1's k_α can ask for |ω_f,t| > ω̄_f (ALGORITHMS §4): saturated.
+        // Table 4.1's k_α can ask for |ω_f,t| > ω̄_f (docs/algorithms.md §4): saturated.
         let c = table_4_1();
         // At ρ_max and α_max: v = +v̄_f and every term of ω_f,t has the same sign.
         let raw = tracking_law(3.0, 35f64.to_radians(), &c.tracking);

@@ -15,7 +15,7 @@
 //!   obstacles and neighbours and keeping its desired links.
 //!
 //! Libraries the other chapters share: [`constraints`] (the bounded constraint
-//! functions and potential of ALGORITHMS §2) and [`flexibility`] (Theorems 5.1 and
+//! functions and potential of docs/algorithms.md §2) and [`flexibility`] (Theorems 5.1 and
 //! 5.2, for `echelon check` and `echelon flexibility`). [`obstacle`] extracts the
 //! nearest laser point. Everything but [`node`] is pure (no IPC).
 

@@ -6,7 +6,7 @@
 //! distances and bearings are from the base origin (the robot's reference point).
 //! Robots whose position the controller already knows (the leader's estimate) are
 //! masked: points within a radius of them are not obstacles, since the
-//! inter-robot constraint already accounts for them (ALGORITHMS §5, "Neighbours").
+//! inter-robot constraint already accounts for them (docs/algorithms.md §5, "Neighbours").
 
 use interfaces::geometry::Pose2;
 use interfaces::msg::{LaserScan, Obstacle};

@@ -197,7 +197,7 @@ impl Default for PathParams {
     }
 }
 
-/// `[leader_follower]`: Table 4.1 by default (ALGORITHMS §4), except where noted.
+/// `[leader_follower]`: Table 4.1 by default (docs/algorithms.md §4), except where noted.
 /// Angles in degrees (`_deg`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -217,7 +217,7 @@ pub struct LeaderFollowerParams {
     pub k_alpha: f64,
     pub delta_alpha: f64,
     /// v̄_l (m/s): the leader's speed bound; in a snake formation the same 0.5 for
-    /// follower 2, whose leader is follower 1 (ALGORITHMS §4).
+    /// follower 2, whose leader is follower 1 (docs/algorithms.md §4).
     pub v_bar_l_mps: f64,
     /// v̄_f, ω̄_f: the follower's own bounds (every command is saturated to them, and
     /// to the robot's limits).
@@ -735,7 +735,7 @@ impl ControllerParams {
     }
 
     /// Conditions of the thesis that depend on the robot's limits: broken ones are
-    /// warnings, not errors (ALGORITHMS §4: warn, do not reject, and saturate).
+    /// warnings, not errors (docs/algorithms.md §4: warn, do not reject, and saturate).
     pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
         match (&self.strategy, &self.path, &self.virtual_structure) {
             (StrategyKind::Path, Some(p), _) => p.warnings(limits),
@@ -990,7 +990,7 @@ impl LeaderFollowerParams {
         })
     }
 
-    /// Conditions (4.10), (4.13) and k_αo (ALGORITHMS §4); `None` if the table
+    /// Conditions (4.10), (4.13) and k_αo (docs/algorithms.md §4); `None` if the table
     /// cannot run at all.
     pub fn conditions(&self) -> Option<ConditionReport> {
         let c = self.config().ok()?;
@@ -1168,7 +1168,7 @@ mod tests {
         assert_eq!(cfg.link, Connectivity::new(3.0, 0.3, 0.2).unwrap());
         let f = vs.formation().unwrap();
         assert_eq!(f.robots, ["r1", "r2", "r3", "r4", "r5"]);
-        // ALGORITHMS §3: 1–2, 1–3, 2–4, 3–5.
+        // docs/algorithms.md §3: 1–2, 1–3, 2–4, 3–5.
         let mut links = f.links.clone();
         links.sort();
         assert_eq!(links, vec![(0, 1), (0, 2), (1, 3), (2, 4)]);

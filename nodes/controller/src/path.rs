@@ -294,7 +294,7 @@ impl FollowingErrors {
 }
 
 /// (sin a − sin b)/(a − b) = cos((a + b)/2) · sinc((a − b)/2), with no 0/0 at a = b
-/// (ALGORITHMS §4: it tends to cos a).
+/// (docs/algorithms.md §4: it tends to cos a).
 pub fn sin_difference_quotient(a: f64, b: f64) -> f64 {
     let h = 0.5 * (a - b);
     let sinc = if h.abs() < 1e-4 {
@@ -315,7 +315,7 @@ pub struct FollowingLaw {
     pub delta_rad: f64,
 }
 
-/// (4.11, 4.12), with the ᵛθ_f of ALGORITHMS §4 Note in (4.11):
+/// (4.11, 4.12), with the ᵛθ_f of docs/algorithms.md §4 Note in (4.11):
 /// l̇ = v cos ᵛθ + k₁ ᵛx, v = v_follow, δ = −θ_δ tanh(β_δ ᵛy),
 /// ω = δ̇ − γ tanh(ᵛy)(1 − tanh² ᵛy) v (sin ᵛθ − sin δ)/(ᵛθ − δ) − k₂ tanh(ᵛθ − δ),
 /// δ̇ = −θ_δ β_δ (1 − tanh²(β_δ ᵛy)) ᵛẏ. On a curved piece (curvature c) ω gets
@@ -377,7 +377,7 @@ impl AvoidanceGains {
         }
     }
 
-    /// G_αo = 2β_αo/α_od: k_αo ≤ ω̄/G_αo keeps |ω_f,a| ≤ ω̄ (ALGORITHMS §4).
+    /// G_αo = 2β_αo/α_od: k_αo ≤ ω̄/G_αo keeps |ω_f,a| ≤ ω̄ (docs/algorithms.md §4).
     pub fn g_alpha_o(&self) -> f64 {
         2.0 * self.beta_ao / self.alpha_od_rad
     }
@@ -451,7 +451,7 @@ pub fn grad_b_alpha_o(alpha_o: f64, g: &AvoidanceGains) -> f64 {
 /// Algorithm 4.1 around the tracking command `track`: ω_f,a = k_αo ∇B_αo, and
 /// R_TF → (v_t, sat(ω_t + ω_a)), R_TB → (v_t, ω_t), R_SF → (0, ω_a),
 /// R_SB → (v_avoid, 0), otherwise (v_t, ω_t). The R_TF saturation is symmetric
-/// (ALGORITHMS §4 Note); the caller saturates every region to the robot's limits.
+/// (docs/algorithms.md §4 Note); the caller saturates every region to the robot's limits.
 pub fn avoid(
     track: BodyVelocity,
     obstacle: Option<&ObstaclePoint>,
@@ -703,7 +703,7 @@ mod tests {
     }
 
     proptest! {
-        /// On a straight segment, V of (4.14) (with (ᵛθ − δ)², ALGORITHMS §4 Note)
+        /// On a straight segment, V of (4.14) (with (ᵛθ − δ)², docs/algorithms.md §4 Note)
         /// decreases at the rate the proof of Theorem 4.2 derives, which is ≤ 0; and
         /// |ω| stays within the (4.13) bound.
         #[test]

@@ -1,4 +1,4 @@
-//! Chapter 3's virtual-structure formation tracking (§3.1–3.2, ALGORITHMS §3): each
+//! Chapter 3's virtual-structure formation tracking (§3.1–3.2, docs/algorithms.md §3): each
 //! robot tracks its slot of a rigid structure carried by a virtual leader, with the
 //! multi-region law (3.11)–(3.13): tracking with the saturated g(p̃) in the safe
 //! region, the bounded potential of (3.10) over obstacle, inter-robot and
@@ -23,7 +23,7 @@ pub struct VirtualStructureConfig {
     pub zeta: f64,
     /// k_i > 0, the gain on ∇ϕ (3.13).
     pub k: f64,
-    /// l > 0 (m): ω = [−sin θ, cos θ]·u / l (ALGORITHMS §3 Note; the thesis has l = 1).
+    /// l > 0 (m): ω = [−sin θ, cos θ]·u / l (docs/algorithms.md §3 Note; the thesis has l = 1).
     pub l_m: f64,
     pub potential: Potential,
     /// r_o, δ_o, µ_o of (3.3, 3.4).
@@ -201,7 +201,7 @@ impl VirtualStructureConfig {
         }
     }
 
-    /// The bound on ‖u‖ of ALGORITHMS §3 for a step: W(‖p̂̇_d‖ + ζ) + (k/(αγ^α)) Σ_j b_j.
+    /// The bound on ‖u‖ of docs/algorithms.md §3 for a step: W(‖p̂̇_d‖ + ζ) + (k/(αγ^α)) Σ_j b_j.
     /// In the safe region it is the thesis's ‖p̂̇_d‖ + ζ, in the dangerous one at most
     /// its (2k/(αγ^α))(1/δ_o + |N|/δ_n + |N_f|/δ_c); it also covers overlapping regions.
     pub fn input_bound(&self, step: &VirtualStructureStep) -> f64 {
@@ -281,7 +281,7 @@ mod tests {
 
     #[test]
     fn the_default_links_of_table_3_1_are_its_minimum_spanning_tree() {
-        // ALGORITHMS §3: 1–2, 1–3, 2–4, 3–5 (0-based here).
+        // docs/algorithms.md §3: 1–2, 1–3, 2–4, 3–5 (0-based here).
         let mut tree = minimum_spanning_tree(&SLOTS);
         tree.sort();
         assert_eq!(tree, vec![(0, 1), (0, 2), (1, 3), (2, 4)]);

@@ -1,6 +1,6 @@
 //! The `estimator` process: a particle filter of the leader's pose in the follower's
 //! body frame, ᶠx_l (Algorithm 5.1, time update eq. (5.19), measurement eq. (5.3);
-//! ALGORITHMS §5).
+//! docs/algorithms.md §5).
 //!
 //! Each step (one control tick Ts):
 //! 1. **Time update** (5.19), per particle m with fresh wheel-noise samples:
@@ -527,7 +527,7 @@ impl ParticleFilter {
     }
 
     /// Weighted mean, circular-mean heading and wrapped covariance (Algorithm 5.1
-    /// step 14, ALGORITHMS §5 step 5).
+    /// step 14, docs/algorithms.md §5 step 5).
     fn summary(&self, n_eff: f64, stale: bool) -> Estimate {
         let (mut sx, mut sy, mut ss, mut sc) = (0.0, 0.0, 0.0, 0.0);
         for i in 0..self.x.len() {
@@ -1066,7 +1066,7 @@ mod tests {
             // x̃_l = f(x, u_l, w_l), x̃_f = f(0, u_f, w_f): Lemma 5.3 with [v, ω] = B(u + w).
             let xl = diff_drive_step(&p, &dl, ul, wl, ts);
             let xf = diff_drive_step(&Pose2::IDENTITY, &df, uf, wf, ts);
-            // R(θ̃_f)(x̃_l − x̃_f), written out as the 3×3 matrix of ALGORITHMS §0.
+            // R(θ̃_f)(x̃_l − x̃_f), written out as the 3×3 matrix of docs/algorithms.md §0.
             let r = rotation(xf.theta);
             let d = [xl.x - xf.x, xl.y - xf.y, xl.theta - xf.theta];
             let want = Pose2::new(

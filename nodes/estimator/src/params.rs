@@ -1,11 +1,11 @@
 //! The estimator's parameters (`[process.<name>.params]`), with the defaults of
-//! Table 5.1 (ALGORITHMS §5) in one place: [`Params::default`].
+//! Table 5.1 (docs/algorithms.md §5) in one place: [`Params::default`].
 
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the particle filter (Algorithm 5.1) and of its node.
 ///
-/// Angles are given in degrees (the `_deg` keys, ALGORITHMS §0) and converted to
+/// Angles are given in degrees (the `_deg` keys, docs/algorithms.md §0) and converted to
 /// radians once, when the filter is built. Every key is optional; a missing key
 /// takes its Table 5.1 value.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]

@@ -1,4 +1,4 @@
-//! Leader trajectory reconstruction, Algorithm 5.2 and eq. (5.20) (ALGORITHMS §5).
+//! Leader trajectory reconstruction, Algorithm 5.2 and eq. (5.20) (docs/algorithms.md §5).
 //!
 //! There is no global frame in chapter 5: the follower keeps the leader's recent
 //! poses in its *own* body frame, and because that frame moves with the follower,
@@ -536,7 +536,7 @@ mod tests {
 
     #[test]
     fn reexpress_is_eq_5_20() {
-        // x̂ ← R(θ̃_f)(x̂ − x̃_f), checked against the matrix of ALGORITHMS §0.
+        // x̂ ← R(θ̃_f)(x̂ − x̃_f), checked against the matrix of docs/algorithms.md §0.
         let motion = Pose2::new(0.03, -0.01, 0.05);
         let stored = [Pose2::new(1.0, 2.0, 3.1), Pose2::new(-0.5, 0.2, -3.1)];
         let mut w = TrackWindow::new(8, 0.0).unwrap();

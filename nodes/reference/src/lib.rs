@@ -1,4 +1,4 @@
-//! Reference generation, Algorithm 5.3 (ALGORITHMS §5).
+//! Reference generation, Algorithm 5.3 (docs/algorithms.md §5).
 //!
 //! The follower's slot is flexible: p_f > 0 of arc length *behind* the leader along
 //! the leader's own path, q_f > 0 to the left of it. Given the leader's recent path
@@ -7,7 +7,7 @@
 //! the path's curvature ĉ there, and the reference
 //!
 //! - ᶠp_r = p̂_p + R'(θ̂_p)ᵀ [0, q_f]ᵀ, ᶠθ_r = θ̂_p,
-//! - v_r = v_l (1 − q_f ĉ), ω_r = v_l ĉ (ALGORITHMS §5 Note: the thesis prints
+//! - v_r = v_l (1 − q_f ĉ), ω_r = v_l ĉ (docs/algorithms.md §5 Note: the thesis prints
 //!   ω_r = v_r ĉ; the offset curve's heading equals the leader's at the same arc
 //!   point, which advances at v_l, so it turns at v_l ĉ).
 //!
@@ -101,7 +101,7 @@ pub fn reference(
     let [x, y] = base.transform_point([0.0, slot.left_m]);
     let point = RefPoint {
         pose: Pose2::new(x, y, base.theta),
-        // Alg. 5.3 step 4: v_r = v_l (1 − q_f ĉ); ω_r = v_l ĉ per the ALGORITHMS §5
+        // Alg. 5.3 step 4: v_r = v_l (1 − q_f ĉ); ω_r = v_l ĉ per the docs/algorithms.md §5
         // Note (the thesis prints v_r ĉ, which is not the offset curve's turn rate).
         v_mps: v_l_mps * (1.0 - slot.left_m * c),
         omega_radps: v_l_mps * c,

@@ -1,6 +1,6 @@
 //! The virtual leader of chapter 3 (§3.1.1, §3.3.1): the formation reference
 //! x_d = (x_d, y_d, θ_d), a unicycle (3.1) driven by a (v, ω) profile of time, which
-//! every robot of the virtual structure turns into its own slot (ALGORITHMS §3).
+//! every robot of the virtual structure turns into its own slot (docs/algorithms.md §3).
 //!
 //! Time is the tick count: the pose for step k is the start pose integrated over k
 //! steps of Ts with the exact discretisation of Lemma 5.3, the inputs of step j
@@ -164,7 +164,7 @@ mod tests {
             "{:?} vs {fine:?}",
             s.pose
         );
-        // About 30 m ahead, drifted left (ω > 0 first): ALGORITHMS §3 / worlds/ch3.toml.
+        // About 30 m ahead, drifted left (ω > 0 first): docs/algorithms.md §3 / worlds/ch3.toml.
         assert!((s.pose.y - 29.6).abs() < 0.5, "{:?}", s.pose);
     }
 

@@ -1,6 +1,6 @@
 //! The virtual leader's parameters (`[process.X.params]`): its start pose and its
 //! (v, ω) profile. Defaults: Table 3.1 (v = 0.5 + 0.1 sin(0.1t), ω = 0.01 cos(0.1t)),
-//! and the start (0, 0, π/2) that ALGORITHMS §3 assumes (not printed in the thesis).
+//! and the start (0, 0, π/2) that docs/algorithms.md §3 assumes (not printed in the thesis).
 
 use interfaces::geometry::Pose2;
 use serde::{Deserialize, Serialize};
