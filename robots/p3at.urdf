@@ -6,7 +6,7 @@
   Frames follow REP-103: x forward, y left, z up. base_link lies on the ground
   under the centre of the axles, as in the vendor's description.
 
-  Sources (see /work/shared/research/mcap_urdf.md §3 and drivers.md §1.7, §2.7, §3.5):
+  Sources (the device facts are in docs/protocols.md §1.7, §2.7, §3.5):
     [AMR]   MobileRobots/amr-ros-config description/urdf/pioneer3at.urdf
             (commit 12dc9bce): wheel, axle and hub joints, wheel cylinder, masses,
             top plate, wheel contact parameters.

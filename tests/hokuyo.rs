@@ -1,7 +1,7 @@
 //! The real `hokuyo` process, launched from a manifest, against the UTM-30LX
 //! emulator on a pseudo-terminal: `{robot}/scan` arrives over iceoryx2 with
 //! the URDF's beam window and plausible ranges, and a silent sensor makes the
-//! process report staleness and publish nothing fresh (research/drivers.md
+//! process report staleness and publish nothing fresh (docs/protocols.md
 //! §4.1 #1).
 
 use std::sync::{Arc, Mutex};

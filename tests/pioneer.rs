@@ -3,7 +3,7 @@
 //! When that publisher is SIGKILLed, the emulated robot's wheels must be still
 //! within the command timeout (0.5 s) plus one SIP period (0.1 s): asserted on
 //! the emulator's own timestamps, measured, never by sleeping
-//! (research/drivers.md §4.2 item 1).
+//! (docs/protocols.md §4.2 item 1).
 
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -19,7 +19,7 @@ use crate::support::{self, LaunchedStack, unique_domain, wait_until};
 
 const ROBOT: &str = "p1";
 const SPEED_MPS: f64 = 0.15;
-/// The publisher's period (it publishes well above 1/timeout, research/drivers.md §4.2).
+/// The publisher's period (it publishes well above 1/timeout, docs/protocols.md §4.2).
 const PUBLISH_PERIOD: Duration = Duration::from_millis(20);
 const HELPER_ENV: &str = "ECHELON_PIONEER_TEST_PUBLISHER_DOMAIN";
 

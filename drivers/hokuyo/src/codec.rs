@@ -1,4 +1,4 @@
-//! The SCIP 2.0 codec: pure functions on bytes, no I/O (research/drivers.md §1).
+//! The SCIP 2.0 codec: pure functions on bytes, no I/O (docs/protocols.md §1).
 //!
 //! A reply is `<echo>\n<status><sum>\n[<payload ≤ 64><sum>\n]*\n` (§1.2): the
 //! [`Framer`] cuts the byte stream at the empty line, [`parse_frame`] splits a

@@ -1,5 +1,5 @@
 //! The device state machine: connect, probe, read PP, stream MD, map time,
-//! recover (research/drivers.md §1.11, §1.14, §4.1, §5).
+//! recover (docs/protocols.md §1.11, §1.14, §4.1, §5).
 //!
 //! ```text
 //! Disconnected ──(back-off elapsed)──▶ connect: open link from scratch

@@ -1,6 +1,6 @@
 //! A UTM-30LX emulator on a pseudo-terminal (as the USB unit's
 //! `/dev/ttyACM*`) or on TCP (as the -EW), speaking the real SCIP 2.0 bytes
-//! (research/drivers.md §1), with injectable faults (DESIGN §7). For tests
+//! (docs/protocols.md §1), with injectable faults (DESIGN §7). For tests
 //! only (feature `test-support`).
 //!
 //! The emulated sensor spins from the moment it is created: scan `k` starts
@@ -64,7 +64,7 @@ pub struct EmulatorConfig {
 }
 
 impl Default for EmulatorConfig {
-    /// A UTM-30LX (research/drivers.md §1.7; DMAX of the USB unit's 30 m).
+    /// A UTM-30LX (docs/protocols.md §1.7; DMAX of the USB unit's 30 m).
     fn default() -> Self {
         EmulatorConfig {
             model: "UTM-30LX".into(),

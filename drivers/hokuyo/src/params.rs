@@ -1,5 +1,5 @@
 //! The `hokuyo` node's parameters (`[process.NAME.params]`): where the sensor
-//! is, the scan window, and every deadline of the driver (research/drivers.md
+//! is, the scan window, and every deadline of the driver (docs/protocols.md
 //! §5 item 1: deadlines everywhere).
 
 use std::time::Duration;
@@ -15,7 +15,7 @@ use crate::transport::{DEFAULT_TCP_PORT, Endpoint};
 #[serde(deny_unknown_fields)]
 pub struct HokuyoParams {
     /// Serial device of a USB UTM-30LX, best a stable
-    /// `/dev/serial/by-id/usb-Hokuyo_…` link (research/drivers.md §4.1 #6).
+    /// `/dev/serial/by-id/usb-Hokuyo_…` link (docs/protocols.md §4.1 #6).
     #[serde(default)]
     pub device: Option<String>,
     /// `host[:port]` of a UTM-30LX-EW (port 10940 if not given).

@@ -1,5 +1,5 @@
 //! From the sensor's 24-bit millisecond clock to the host's monotonic clock
-//! (research/drivers.md §1.10, §5 item 5). Pure: the host times are given.
+//! (docs/protocols.md §1.10, §5 item 5). Pure: the host times are given.
 //!
 //! - **Unwrap**: the time stamp is a 24-bit ms counter taken at step 0 that
 //!   wraps every ≈4.66 h; the masked difference `(t1 − t0) & 0xFFFFFF` of

@@ -1,6 +1,6 @@
 //! The byte links to a sensor: USB-CDC serial (`/dev/ttyACM*`, through
 //! `serialport` without libudev) or TCP (the UTM-30LX-EW, port 10940)
-//! (research/drivers.md §1.1). The device state machine is generic over
+//! (docs/protocols.md §1.1). The device state machine is generic over
 //! [`Connector`], so tests can plug in any link.
 
 use std::io::{ErrorKind, Read, Write};

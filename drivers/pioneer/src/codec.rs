@@ -2,12 +2,12 @@
 //! client commands, and the server packets a driver reads (the SYNC2 reply, the
 //! standard SIP, the CONFIG packet). No I/O and no clock here.
 //!
-//! Every fact is from research/drivers.md §2 (ARIA `reedhedges/AriaCoda` and
+//! Every fact is from docs/protocols.md §2 (ARIA `reedhedges/AriaCoda` and
 //! `allenh1/p2os`, cited there).
 
-/// First two bytes of every packet (research/drivers.md §2.2).
+/// First two bytes of every packet (docs/protocols.md §2.2).
 pub const HEADER: [u8; 2] = [0xFA, 0xFB];
-/// "spec says packet max size is 200" (ARIA, research/drivers.md §2.2): header
+/// "spec says packet max size is 200" (ARIA, docs/protocols.md §2.2): header
 /// (3 bytes) + payload + checksum (2 bytes).
 pub const MAX_PACKET: usize = 200;
 /// The largest COUNT byte: payload + checksum of a 200-byte packet.
@@ -15,12 +15,12 @@ pub const MAX_COUNT: usize = MAX_PACKET - 3;
 /// The smallest COUNT: a 1-byte payload (the command or type byte) + checksum.
 pub const MIN_COUNT: usize = 3;
 
-/// Argument type bytes (research/drivers.md §2.2).
+/// Argument type bytes (docs/protocols.md §2.2).
 pub const ARG_INT: u8 = 0x3B;
 pub const ARG_NEG_INT: u8 = 0x1B;
 pub const ARG_STR: u8 = 0x2B;
 
-/// Client command numbers used by the driver (research/drivers.md §2.3).
+/// Client command numbers used by the driver (docs/protocols.md §2.3).
 pub mod cmd {
     pub const SYNC0: u8 = 0;
     pub const PULSE: u8 = 0;
@@ -43,7 +43,7 @@ pub mod cmd {
     pub const E_STOP: u8 = 55;
 }
 
-/// Server packet type bytes (research/drivers.md §2.4).
+/// Server packet type bytes (docs/protocols.md §2.4).
 pub mod packet_type {
     /// Standard SIP, robot stopped.
     pub const SIP_STOPPED: u8 = 0x32;
@@ -54,7 +54,7 @@ pub mod packet_type {
 }
 
 /// The 16-bit ARCOS checksum of a payload: the sum of big-endian byte pairs,
-/// and the last byte of an odd payload XORed in — not added (research/drivers.md §2.2).
+/// and the last byte of an odd payload XORed in — not added (docs/protocols.md §2.2).
 pub fn checksum(payload: &[u8]) -> u16 {
     let mut pairs = payload.chunks_exact(2);
     let mut c: u16 = 0;
@@ -161,7 +161,7 @@ impl Packet {
     }
 }
 
-/// A command argument (research/drivers.md §2.2).
+/// A command argument (docs/protocols.md §2.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Arg<'a> {
     /// No argument: a 1-byte payload (SYNC0, PULSE, STOP, E_STOP).
@@ -225,16 +225,16 @@ pub enum Frame {
     Valid(Packet),
     /// A complete packet whose checksum did not match. Kept because one packet,
     /// CONFIG, arrives with a wrong checksum on real robots and is validated by
-    /// its fields instead (research/drivers.md §2.11 item 4); the framer has
+    /// its fields instead (docs/protocols.md §2.11 item 4); the framer has
     /// already resynchronised past its first byte.
     BadChecksum(Packet),
 }
 
 /// Byte-level framing: hunts for `FA FB`, takes COUNT, waits for the whole
-/// packet, verifies the full 16-bit checksum (unlike p2os, research/drivers.md
+/// packet, verifies the full 16-bit checksum (unlike p2os, docs/protocols.md
 /// §2.11 item 1). On a bad checksum or an impossible COUNT it drops one byte
 /// and hunts again, so a packet that started inside the garbage is still found
-/// (research/drivers.md §2.11 item 5, §5 item 2).
+/// (docs/protocols.md §2.11 item 5, §5 item 2).
 #[derive(Debug, Clone)]
 pub struct Framer {
     buf: [u8; Framer::CAPACITY],
@@ -364,7 +364,7 @@ pub enum ParseError {
 }
 
 /// Reads little-endian fields off a payload ("P2OS uses little endian",
-/// research/drivers.md §2.2).
+/// docs/protocols.md §2.2).
 struct Reader<'a> {
     bytes: &'a [u8],
     at: usize,
@@ -468,7 +468,7 @@ impl core::fmt::Display for Name {
 }
 
 /// The SYNC2 reply: three NUL-terminated strings name, type, subtype
-/// (research/drivers.md §2.5 step 3). A reply without them still counts as a
+/// (docs/protocols.md §2.5 step 3). A reply without them still counts as a
 /// SYNC2 echo; the names are then empty.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RobotIdentity {
@@ -521,7 +521,7 @@ pub struct SonarReading {
 }
 
 /// The optional tail of a SIP that ARIA reads only if bytes remain
-/// (research/drivers.md §2.6); each field is present only if it fits.
+/// (docs/protocols.md §2.6); each field is present only if it fits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SipTail {
     /// Battery voltage × 10 (more precise than the byte of the fixed part).
@@ -558,7 +558,7 @@ impl SipTail {
 }
 
 /// The standard SIP, type 0x32 / 0x33, raw (unconverted) fields, in the order of
-/// ARIA's `processMotorPacket` (research/drivers.md §2.6).
+/// ARIA's `processMotorPacket` (docs/protocols.md §2.6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Sip {
     /// The robot reports it is moving (type 0x33).
@@ -714,7 +714,7 @@ impl Sip {
 /// The fields of the CONFIG packet (type 0x20) the driver uses, in ARIA's order
 /// (`ArRobotConfigPacketReader::packetHandler`, AriaCoda
 /// src/ArRobotConfigPacketReader.cpp). Its checksum is wrong on some real
-/// robots (research/drivers.md §2.11 item 4), so it is accepted on its field
+/// robots (docs/protocols.md §2.11 item 4), so it is accepted on its field
 /// ranges instead.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RobotConfig {
@@ -738,7 +738,7 @@ pub struct RobotConfig {
     pub low_battery: u16,
     pub rev_count: u16,
     /// The firmware watchdog: ms without a command after which the robot stops
-    /// (research/drivers.md §2.8). 0 = disabled.
+    /// (docs/protocols.md §2.8). 0 = disabled.
     pub watchdog_ms: u16,
     pub normal_motor_packets: bool,
     pub stall_val: u16,
@@ -943,7 +943,7 @@ impl RobotConfig {
     }
 }
 
-/// ARIA's 15-bit odometry wrap (research/drivers.md §2.6): the change from the
+/// ARIA's 15-bit odometry wrap (docs/protocols.md §2.6): the change from the
 /// last raw counter to the new one, with a jump of more than 0x1000 taken as a
 /// wrap of the 0x8000 counter.
 pub fn wrap15_delta(new: u16, last: u16) -> i32 {
@@ -956,7 +956,7 @@ pub fn wrap15_delta(new: u16, last: u16) -> i32 {
     d
 }
 
-/// HOSTBAUD argument for a baud rate (research/drivers.md §2.1).
+/// HOSTBAUD argument for a baud rate (docs/protocols.md §2.1).
 pub fn host_baud_index(baud: u32) -> Option<i32> {
     match baud {
         9600 => Some(0),
@@ -979,7 +979,7 @@ mod tests {
             .collect()
     }
 
-    /// research/drivers.md §2.5, "Handshake bytes".
+    /// docs/protocols.md §2.5, "Handshake bytes".
     #[test]
     fn handshake_and_command_bytes_match_the_research_table() {
         let cases: &[(Packet, &str)] = &[
@@ -1082,7 +1082,7 @@ mod tests {
 
     const SIP_VECTOR: &str = "FA FB 1E 32 E8 03 F0 7F 00 04 96 00 96 00 7D 00 00 00 00 01 00 00 01 03 D2 04 00 00 00 FF 00 C3 54";
 
-    /// research/drivers.md §2.6, the synthetic test vector.
+    /// docs/protocols.md §2.6, the synthetic test vector.
     #[test]
     fn sip_test_vector_decodes_field_by_field() {
         let bytes = hex(SIP_VECTOR);
@@ -1118,7 +1118,7 @@ mod tests {
         assert_eq!(sip.encode().as_bytes(), bytes);
     }
 
-    /// research/drivers.md §2.6: y from 0x7FF0 to 0x0010 is +32 mm, not −32736.
+    /// docs/protocols.md §2.6: y from 0x7FF0 to 0x0010 is +32 mm, not −32736.
     #[test]
     fn fifteen_bit_wrap_follows_aria() {
         assert_eq!(wrap15_delta(0x0010, 0x7FF0), 32);

@@ -1,21 +1,21 @@
-//! The ARCOS connection state machine and its fail-safe (research/drivers.md
+//! The ARCOS connection state machine and its fail-safe (docs/protocols.md
 //! §2.5, §2.8, §2.9, §4.2, §5).
 //!
 //! [`Device::poll`] is called often (every few ms) by the node and never blocks
 //! for long: it opens the link, runs the handshake (SYNC0/1/2 with recovery from
 //! a session left open, OPEN, CONFIG, optional HOSTBAUD, parameters, ENABLE),
 //! then reads SIPs into [`Measurement`]s and sends VEL + RVEL (never VEL2,
-//! research/drivers.md §2.3) or PULSE.
+//! docs/protocols.md §2.3) or PULSE.
 //!
 //! Safety, in order of precedence:
 //! - a command older than `cmd_timeout` (0.5 s, shorter than the firmware
 //!   watchdog read from CONFIG) is replaced by a stop, sent at once; stale
-//!   velocities are never re-sent (research/drivers.md §4.2 item 1);
+//!   velocities are never re-sent (docs/protocols.md §4.2 item 1);
 //! - any fault (silence, a vanished device, a burst of bad checksums, a write
 //!   error) first sends VEL 0 + RVEL 0, then drops the link and reconnects from
-//!   scratch with back-off (research/drivers.md §5 items 4 and 6);
+//!   scratch with back-off (docs/protocols.md §5 items 4 and 6);
 //! - [`Device::shutdown`] sends VEL 0 + RVEL 0, ENABLE 0, then CLOSE, as ARIA's
-//!   `disconnect()` does (research/drivers.md §2.9).
+//!   `disconnect()` does (docs/protocols.md §2.9).
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
@@ -56,7 +56,7 @@ pub struct DeviceConfig {
     pub limits: MotionLimits,
 }
 
-/// Conversion factors chosen by the robot's subtype (research/drivers.md §2.7,
+/// Conversion factors chosen by the robot's subtype (docs/protocols.md §2.7,
 /// ARIA `params/<subtype>.p`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotParams {
@@ -164,7 +164,7 @@ enum State {
     Running,
 }
 
-/// The raw odometry counters and their integration (ARIA's, research/drivers.md §2.6).
+/// The raw odometry counters and their integration (ARIA's, docs/protocols.md §2.6).
 #[derive(Debug, Clone, Copy)]
 struct Odometry {
     /// The last raw counters of this session, if a SIP arrived.
@@ -206,7 +206,7 @@ impl Odometry {
         let dx_mm = f64::from(wrap15_delta(sip.x, lx)) * p.dist_conv;
         let dy_mm = f64::from(wrap15_delta(sip.y, ly)) * p.dist_conv;
         let dth = wrap_angle((f64::from(sip.th) - f64::from(lth)) * p.angle_conv);
-        // Plausibility gate (research/drivers.md §2.6 [S]): no faster than twice
+        // Plausibility gate (docs/protocols.md §2.6): no faster than twice
         // the robot's top speed over the time since the last SIP, plus slack.
         let dt = now.duration_since(lt).as_secs_f64().max(0.1);
         let max_step_mm = 2.0 * p.max_vel_mmps * dt + 50.0;
@@ -257,9 +257,9 @@ pub struct Device {
 
 /// The keep-alive period: VEL/RVEL re-sent (while commands are fresh) or PULSE
 /// sent at least this often, well inside any firmware watchdog (ARIA re-sends
-/// every 500 ms, research/drivers.md §2.8).
+/// every 500 ms, docs/protocols.md §2.8).
 const KEEP_ALIVE: Duration = Duration::from_millis(200);
-/// ARIA re-requests CONFIG every 200 ms (research/drivers.md §2.5 step 4).
+/// ARIA re-requests CONFIG every 200 ms (docs/protocols.md §2.5 step 4).
 const CONFIG_REQUEST_PERIOD: Duration = Duration::from_millis(200);
 /// ARIA reverts a baud switch if no packet arrives within ~900 ms (§2.1).
 const BAUD_SWITCH_WAIT: Duration = Duration::from_millis(900);
@@ -375,7 +375,7 @@ impl Device {
         self.on_time(now);
     }
 
-    /// Orderly shutdown: stop, ENABLE 0, CLOSE (research/drivers.md §2.9).
+    /// Orderly shutdown: stop, ENABLE 0, CLOSE (docs/protocols.md §2.9).
     pub fn shutdown(&mut self) {
         let opened = matches!(
             self.state,
@@ -492,7 +492,7 @@ impl Device {
             Frame::BadChecksum(p) => {
                 self.stats.bad_checksums += 1;
                 // CONFIG arrives with a wrong checksum on real robots: judged by
-                // its fields (research/drivers.md §2.11 item 4).
+                // its fields (docs/protocols.md §2.11 item 4).
                 if p.kind() == packet_type::CONFIG && matches!(self.state, State::Config { .. }) {
                     if let Ok(c) = RobotConfig::parse(p.payload()) {
                         tracing::info!(
@@ -532,7 +532,7 @@ impl Device {
                     }
                 } else if kind == packet_type::SIP_STOPPED || kind == packet_type::SIP_MOVING {
                     // A SIP while syncing: a previous client left the session
-                    // open. Close it, drain, sync again (research/drivers.md §2.5).
+                    // open. Close it, drain, sync again (docs/protocols.md §2.5).
                     self.stats.stale_sessions_closed += 1;
                     tracing::warn!(
                         "the robot is still open from a previous client: closing that session"
@@ -872,7 +872,7 @@ impl Device {
     }
 
     /// Ends an old session the robot may still hold (ARIA's tryHarderToConnect,
-    /// research/drivers.md §2.5): CLOSE at every baud ARCOS uses, and after more
+    /// docs/protocols.md §2.5): CLOSE at every baud ARCOS uses, and after more
     /// than 3 misses an OPEN too ("connected but not open": its SIPs then show
     /// the stale session, which is closed properly).
     fn dislodge(&mut self, now: Instant, misses: u32) {
@@ -991,7 +991,7 @@ mod tests {
         }
     }
 
-    /// research/drivers.md §2.6: y from 0x7FF0 to 0x0010 is +32 mm.
+    /// docs/protocols.md §2.6: y from 0x7FF0 to 0x0010 is +32 mm.
     #[test]
     fn odometry_unwraps_the_15_bit_counters() {
         let t0 = Instant::now();

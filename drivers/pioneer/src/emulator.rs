@@ -1,7 +1,7 @@
 //! An ARCOS robot for tests (feature `test-support`): the firmware side of the
 //! protocol on a real pseudo-terminal (openpty) or a real TCP socket, a
 //! kinematic P3-AT behind it, SIPs every 100 ms, the firmware watchdog, and
-//! injectable faults (research/drivers.md §4.2, §5): bursts of bad checksums,
+//! injectable faults (docs/protocols.md §4.2, §5): bursts of bad checksums,
 //! garbage bytes as from a poor USB-serial adapter, silence, the device
 //! disappearing and coming back, a session left open by a previous client.
 //!
@@ -109,7 +109,7 @@ pub struct RobotSnapshot {
 }
 
 /// The emulated robot's track (mm): ω = (R − L)/2 × DiffConvFactor with the
-/// p3at-sh DiffConvFactor 0.0034 (research/drivers.md §2.7).
+/// p3at-sh DiffConvFactor 0.0034 (docs/protocols.md §2.7).
 const TRACK_MM: f64 = 2.0 / 0.0034;
 const STEP: Duration = Duration::from_millis(10);
 const ANGLE_CONV: f64 = 0.001534;

@@ -19,16 +19,16 @@ pub struct PioneerParams {
     /// serial-to-TCP bridge.
     #[serde(default)]
     pub tcp: Option<String>,
-    /// Connect baud rate (ARIA connects at 9600, research/drivers.md §2.1).
+    /// Connect baud rate (ARIA connects at 9600, docs/protocols.md §2.1).
     #[serde(default = "default_baud")]
     pub baud: u32,
     /// After the handshake, switch to this baud with HOSTBAUD (38400 for a
-    /// P3-AT), falling back to `baud` if no packet arrives (research/drivers.md
+    /// P3-AT), falling back to `baud` if no packet arrives (docs/protocols.md
     /// §2.1). Serial only; `None`: stay at `baud`.
     #[serde(default)]
     pub switch_baud: Option<u32>,
     /// Host-side command timeout: with no `{robot}/cmd` for this long the robot
-    /// is stopped (research/drivers.md §4.2 item 1). Must be shorter than the
+    /// is stopped (docs/protocols.md §4.2 item 1). Must be shorter than the
     /// firmware watchdog (checked when CONFIG reports it).
     #[serde(default = "default_cmd_timeout_s")]
     pub cmd_timeout_s: f64,
@@ -48,7 +48,7 @@ pub struct PioneerParams {
     pub max_bad_checksums: u32,
     #[serde(default = "default_checksum_window_s")]
     pub checksum_window_s: f64,
-    /// Enable the motors after connecting (research/drivers.md §4.2 item 5).
+    /// Enable the motors after connecting (docs/protocols.md §4.2 item 5).
     #[serde(default = "default_true")]
     pub enable_motors: bool,
     /// Command limits (also capped by the robot's CONFIG and the manifest's URDF).
@@ -193,7 +193,7 @@ impl PioneerParams {
                 return Err(ParamsError::NotPositive { what, value });
             }
         }
-        // A P3-AT tops out at 1.2 m/s and 300 °/s (research/drivers.md §2.7).
+        // A P3-AT tops out at 1.2 m/s and 300 °/s (docs/protocols.md §2.7).
         let bounded = [
             (
                 "v_max_mps",

@@ -1,15 +1,15 @@
-//! Byte links to the robot: a serial port (9600 baud by default, research/drivers.md
+//! Byte links to the robot: a serial port (9600 baud by default, docs/protocols.md
 //! §2.1) or a TCP socket (port 8101, MobileSim and serial-over-TCP bridges). The
 //! device state machine sees only [`Link`], so both are driven the same way and
-//! the transport choice really switches (research/drivers.md §4.2 item 6).
+//! the transport choice really switches (docs/protocols.md §4.2 item 6).
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::Duration;
 
-/// MobileSim's (and p2os's) default TCP port (research/drivers.md §2.1).
+/// MobileSim's (and p2os's) default TCP port (docs/protocols.md §2.1).
 pub const DEFAULT_TCP_PORT: u16 = 8101;
-/// ARIA's connect baud (research/drivers.md §2.1).
+/// ARIA's connect baud (docs/protocols.md §2.1).
 pub const DEFAULT_BAUD: u32 = 9600;
 
 /// Where the robot is.

@@ -4,13 +4,13 @@
 Runs on the computer the ZED is plugged into, next to the ZED SDK, and sends one
 detection datagram (drivers/zed/DATAGRAM.md, format version 1) per camera frame
 over UDP to the adapter -- also when nothing was detected, so that silence means
-"the camera side is dead" (research/drivers.md section 3.6).
+"the camera side is dead" (docs/protocols.md section 3.6).
 
 Two detectors:
 
   --detector sdk    The ZED SDK's own object detection and tracking
                     (ZED 2, 2i, X, X Mini; not the first-generation ZED, whose SDK
-                    has no object detection -- research/drivers.md section 3.1).
+                    has no object detection -- docs/protocols.md section 3.1).
                     Positions are the SDK's 3-D centroids; the SDK gives no yaw,
                     so the adapter publishes range and bearing without heading.
   --detector aruco  For any ZED, including the first generation: an ArUco marker
@@ -22,11 +22,11 @@ Two detectors:
 
 Frames: the camera is opened with COORDINATE_SYSTEM.RIGHT_HANDED_Z_UP_X_FWD,
 UNIT.METER and REFERENCE_FRAME.CAMERA (x forward, y left, z up, metres, from the
-left lens; research/drivers.md section 3.3), the frame the adapter expects.
+left lens; docs/protocols.md section 3.3), the frame the adapter expects.
 
 Failures: a failed grab sends a grab-error heartbeat (at most 1 Hz); after
 --reopen-after consecutive failures the camera is closed and opened again (a USB
-camera that dropped off the bus, research/drivers.md section 4.3 #4, #5). Run it
+camera that dropped off the bus, docs/protocols.md section 4.3 #4, #5). Run it
 under a supervisor that restarts it (systemd `Restart=always`).
 
 Not runnable without a ZED and its SDK (pyzed, CUDA). The packing code needs
@@ -173,7 +173,7 @@ class SdkDetector:
                 confidence=o.confidence, label=int(o.label.value),
                 velocity=o.velocity, dimensions=o.dimensions,
                 # The SDK does not say whether an OK object was seen in this
-                # frame or predicted (prediction_timeout, research/drivers.md
+                # frame or predicted (prediction_timeout, docs/protocols.md
                 # section 3.2): age unknown.
                 yaw=None, age_ms=None))
         return out

@@ -9,12 +9,12 @@
 //!    are refused (UDP may duplicate and reorder), a sequence that restarts with
 //!    a newer frame time is a restarted sender, a newer sequence with older frame
 //!    and send times is a camera clock that was stepped back (both reset the
-//!    clock mapping, research/drivers.md §5.5);
+//!    clock mapping, docs/protocols.md §5 item 5);
 //! 3. map its frame time to the stack clock and refuse it if it is older than
-//!    `max_frame_age` (research/drivers.md §3.6, 200 ms);
+//!    `max_frame_age` (docs/protocols.md §3.6, 200 ms);
 //! 4. pick the leader among the frame's objects (gated by range and field of
 //!    view in the camera frame, confidence, label, freshness) and re-associate
-//!    it by position when the SDK's id changes (research/drivers.md §4.3 #3);
+//!    it by position when the SDK's id changes (docs/protocols.md §4.3 #3);
 //! 5. transform it through the camera mount into the body frame.
 //!
 //! The leader's position is the detected centroid (the SDK's object centroid, or
@@ -52,7 +52,7 @@ pub struct AdapterConfig {
     /// Refuse a frame older than this on arrival (ns).
     pub max_frame_age_ns: u64,
     /// An object not actually detected for longer than this (its `age_ms`) is an
-    /// SDK prediction, not a measurement (research/drivers.md §3.2).
+    /// SDK prediction, not a measurement (docs/protocols.md §3.2).
     pub max_detection_age_ms: u32,
     /// Re-association radius at zero elapsed time (m).
     pub reassociation_radius_m: f64,
@@ -218,7 +218,7 @@ impl Counters {
 /// time, smoothed as the smallest offset seen, allowed to rise only at the largest
 /// drift rate between two crystal clocks. The smallest offset is the one with the
 /// least transit and queueing delay; letting it rise slowly follows clock drift
-/// without absorbing a delay that builds up in a queue (research/drivers.md §5.5).
+/// without absorbing a delay that builds up in a queue (docs/protocols.md §5 item 5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ClockMap {
     offset_ns: i128,
@@ -530,7 +530,7 @@ fn empty(header: Header) -> LeaderDetection {
 
 /// Turns a silent camera into "leader not seen": once no frame has been accepted
 /// for `timeout_ns`, [`StaleWatch::poll`] gives an empty detection, and again
-/// every `timeout_ns` while the silence lasts (research/drivers.md §3.6: silence
+/// every `timeout_ns` while the silence lasts (docs/protocols.md §3.6: silence
 /// means "pipeline dead", not "nobody there"; §5.3: staleness is a published state).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StaleWatch {
@@ -915,7 +915,7 @@ mod tests {
         }
         assert_eq!(a.leader_id(), Some(3));
         let before = d.unwrap().detection;
-        // The SDK renumbers the leader (research/drivers.md §4.3 #3) and lists it
+        // The SDK renumbers the leader (docs/protocols.md §4.3 #3) and lists it
         // first: the adapter stays on the same body, not on the nearer-by-id or
         // first-listed object.
         let renamed = Object::at(11, [2.1, 0.31, 0.0]);

@@ -2,7 +2,7 @@
 //! datagram per camera frame, and its pure codec. The format is specified in
 //! `drivers/zed/DATAGRAM.md`; this module is its reference implementation.
 //!
-//! It is the binary form suggested in research/drivers.md §3.6, extended by a
+//! It is the binary form suggested in docs/protocols.md §3.6, extended by a
 //! version byte, an optional yaw per object and an "age unknown" value. Binary and
 //! fixed-layout rather than JSON: decoding is allocation-free (the adapter's
 //! steady-state loop must not touch the heap, DESIGN §4), every length is known
@@ -25,12 +25,12 @@ pub const OBJECT_LEN: usize = 52;
 /// The trailing CRC-32.
 pub const CRC_LEN: usize = 4;
 /// The most objects one datagram carries: keeps a datagram at 1280 bytes, inside
-/// one Ethernet frame (research/drivers.md §3.6: "keep one datagram < ~1400 bytes").
+/// one Ethernet frame (docs/protocols.md §3.6: "keep one datagram < ~1400 bytes").
 pub const MAX_OBJECTS: usize = 24;
 /// The longest valid datagram.
 pub const MAX_LEN: usize = datagram_len(MAX_OBJECTS);
 /// A position coordinate beyond this (m) is not a measurement: the ZED's depth
-/// range ends at 20–40 m (research/drivers.md §3.5).
+/// range ends at 20–40 m (docs/protocols.md §3.5).
 pub const MAX_POSITION_M: f32 = 100.0;
 /// The largest accepted |yaw| (rad); the adapter wraps it.
 pub const MAX_YAW_RAD: f32 = core::f32::consts::TAU;
@@ -52,7 +52,7 @@ pub const fn datagram_len(n: usize) -> usize {
     HEADER_LEN + n * OBJECT_LEN + CRC_LEN
 }
 
-/// The SDK's `OBJECT_TRACKING_STATE` (research/drivers.md §3.2), by the numbers of
+/// The SDK's `OBJECT_TRACKING_STATE` (docs/protocols.md §3.2), by the numbers of
 /// `zed_msgs/Object.msg`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TrackingState {
@@ -81,11 +81,11 @@ impl TrackingState {
 }
 
 /// One detected object, in the camera frame: the left lens, x forward, y left,
-/// z up, metres (research/drivers.md §3.3).
+/// z up, metres (docs/protocols.md §3.3).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Object {
     /// The SDK's tracking id (`sl::ObjectData::id`); it can change for the same
-    /// object (research/drivers.md §4.3 #3). Negative: none.
+    /// object (docs/protocols.md §4.3 #3). Negative: none.
     pub id: i32,
     /// The object class, numbered as the sender documents (the adapter can
     /// filter on it).
@@ -379,7 +379,7 @@ fn decode_object(b: &[u8], at: usize, object: usize) -> Result<Object, DatagramE
     }
     let velocity_mps = vec3_at(b, at + 20);
     let dimensions_m = vec3_at(b, at + 32);
-    // NaN is the SDK's "unknown" for these (research/drivers.md §3.2); an
+    // NaN is the SDK's "unknown" for these (docs/protocols.md §3.2); an
     // infinity is no value at all.
     for (field, values) in [
         (Field::Velocity, velocity_mps),

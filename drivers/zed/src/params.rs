@@ -28,11 +28,11 @@ mod defaults {
     }
     pub fn camera_timeout_ms() -> u64 {
         // Six frames at 30 Hz, two at the ~10 Hz of object detection on a
-        // Jetson (research/drivers.md §4.3 #2).
+        // Jetson (docs/protocols.md §4.3 #2).
         250
     }
     pub fn max_frame_age_ms() -> u64 {
-        200 // research/drivers.md §3.6
+        200 // docs/protocols.md §3.6
     }
     pub fn min_confidence() -> u8 {
         50 // the SDK's default detection confidence threshold

@@ -9,7 +9,7 @@ use std::net::{SocketAddr, UdpSocket};
 use crate::datagram::{self, Frame, MAX_LEN, Object};
 
 /// The camera host's clock, `CLOCK_REALTIME` in ns, as the ZED SDK stamps images
-/// (`sl::Timestamp`, research/drivers.md §3.6).
+/// (`sl::Timestamp`, docs/protocols.md §3.6).
 pub fn camera_clock_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)

@@ -1,7 +1,7 @@
 //! Fuzzes everything the driver does with bytes from the sensor: the framer
 //! over arbitrarily split input, reply parsing, scan decoding (with the
 //! invariants a decoded scan must satisfy), PP / VV / II lines, and command
-//! parsing (the emulator's side). research/drivers.md §1.2–1.6.
+//! parsing (the emulator's side). docs/protocols.md §1.2–1.6.
 
 #![no_main]
 

@@ -1,4 +1,4 @@
-//! Codec tests on byte fixtures: every example of research/drivers.md §1.4 and
+//! Codec tests on byte fixtures: every example of docs/protocols.md §1.4 and
 //! §1.13, the PP transcript of §1.7, and the malformed cases the driver must
 //! refuse.
 
