@@ -1,6 +1,6 @@
 //! The bridge against the real protocol: a Zenoh peer in this test sends it
 //! frames on the wire, good and bad, and the stack's shared memory shows what
-//! got through (DESIGN §9).
+//! got through (docs/architecture.md §9).
 
 use std::process::Command;
 use std::time::Duration;

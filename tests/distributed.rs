@@ -1,6 +1,6 @@
 //! Table 5.1 with every robot in its own iceoryx2 domain, as on robots with
 //! their own computers: `launch/sim/flexible_distributed.toml`, the domains
-//! meeting only through Zenoh bridges on loopback (DESIGN §9). Asserted on
+//! meeting only through Zenoh bridges on loopback (docs/architecture.md §9). Asserted on
 //! the recordings.
 
 use std::path::{Path, PathBuf};

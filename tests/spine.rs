@@ -545,7 +545,7 @@ fn topics_and_echo_show_a_running_stack() {
     assert!(String::from_utf8_lossy(&missing.stderr).contains("no topic \"demo/nope\""));
 }
 
-/// DESIGN §1: the simulator's ground truth reaches the recorder and the report
+/// docs/architecture.md §1: the simulator's ground truth reaches the recorder and the report
 /// only; no controller, estimator or driver may read it (or it would cheat).
 /// Checked on the sources: nothing outside `drivers/sim` and `nodes/recorder`
 /// names the truth topic or its type.

@@ -235,7 +235,7 @@ fn table_3_1_keeps_the_structure_safely_and_its_bands_stop_the_chattering() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// DESIGN §3, stale input means stop: robot r5's controller never runs, so r3,
+/// docs/architecture.md §3, stale input means stop: robot r5's controller never runs, so r3,
 /// whose desired link r3–r5 can no longer be checked, stands still; r1, linked
 /// to r2 and r3 only, goes on (and so do the others).
 #[test]

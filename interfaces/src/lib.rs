@@ -1,6 +1,6 @@
-//! What every echelon process shares: the messages (DESIGN §2), typed topics,
+//! What every echelon process shares: the messages (docs/architecture.md §2), typed topics,
 //! SE(2) geometry and the robot model (docs/algorithms.md §0–§1), and the node runtime
-//! (DESIGN §4). Nodes and drivers depend on this crate and never on each other.
+//! (docs/architecture.md §4). Nodes and drivers depend on this crate and never on each other.
 
 pub mod geometry;
 pub mod msg;

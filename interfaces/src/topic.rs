@@ -1,7 +1,7 @@
 //! Typed topic names, defined once.
 //!
 //! Every topic is a publish-subscribe service plus an event service of the same
-//! name (DESIGN §2). A topic constant fixes three things together so that no two
+//! name (docs/architecture.md §2). A topic constant fixes three things together so that no two
 //! processes can disagree on them: the name, the message type, and the service
 //! limits every opener must request (iceoryx2 opens with "at least" semantics, so
 //! one set of numbers, used by everyone, is the only safe choice).
@@ -433,7 +433,7 @@ mod tests {
     }
 }
 
-/// The stack's topics, named once (DESIGN §2).
+/// The stack's topics, named once (docs/architecture.md §2).
 pub mod names {
     use super::{Qos, RobotTopic, Topic};
     use crate::msg::{
@@ -466,7 +466,7 @@ pub mod names {
     /// `sim/truth`: ground truth, for the recorder and the report only.
     pub const TRUTH: Topic<GroundTruth> = Topic::new("sim/truth");
     /// `fleet/{r}/pose`: robot r's `{r}/pose` as its neighbours receive it (chapter 3,
-    /// DESIGN §2): the robot's own virtual-structure controller re-publishes the pose
+    /// docs/architecture.md §2): the robot's own virtual-structure controller re-publishes the pose
     /// it used each tick, the bridge carries it to other hosts.
     pub const FLEET_POSE: RobotTopic<LocalisationPose> =
         RobotTopic::new("pose").in_namespace("fleet");

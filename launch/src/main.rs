@@ -85,7 +85,7 @@ enum Command {
 }
 
 /// Counts allocations, so every node can report its allocations per cycle
-/// (`echelon bench latency`; DESIGN §4).
+/// (`echelon bench latency`; docs/architecture.md §4).
 #[global_allocator]
 static ALLOCATOR: interfaces::runtime::alloc::CountingAllocator =
     interfaces::runtime::alloc::CountingAllocator;

@@ -1,4 +1,4 @@
-//! The supervisor behind `echelon launch` (DESIGN §5).
+//! The supervisor behind `echelon launch` (docs/architecture.md §5).
 //!
 //! Every process of the manifest runs as a child of its own (`echelon node
 //! KIND …`, in its own process group so a terminal's Ctrl-C reaches only us),
@@ -121,7 +121,7 @@ pub fn run_stack_with_env(
 }
 
 pub fn launch(manifest: &Manifest, options: &LaunchOptions) -> Result<Outcome> {
-    // The stack's domain and the sub-domains of its processes (DESIGN §9), each
+    // The stack's domain and the sub-domains of its processes (docs/architecture.md §9), each
     // checked before anything starts.
     let mut domains = vec![options.domain.clone()];
     for process in &manifest.processes {

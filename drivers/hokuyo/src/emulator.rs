@@ -1,6 +1,6 @@
 //! A UTM-30LX emulator on a pseudo-terminal (as the USB unit's
 //! `/dev/ttyACM*`) or on TCP (as the -EW), speaking the real SCIP 2.0 bytes
-//! (docs/protocols.md §1), with injectable faults (DESIGN §7). For tests
+//! (docs/protocols.md §1), with injectable faults (docs/architecture.md §7). For tests
 //! only (feature `test-support`).
 //!
 //! The emulated sensor spins from the moment it is created: scan `k` starts

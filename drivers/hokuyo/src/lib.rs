@@ -1,6 +1,6 @@
 //! Hokuyo UTM-30LX laser driver: SCIP 2.0 over USB-CDC serial or TCP
 //! (the -EW), publishing `{robot}/scan` exactly as the simulator does
-//! (DESIGN §7; the protocol with sources is docs/protocols.md §1).
+//! (docs/architecture.md §7; the protocol with sources is docs/protocols.md §1).
 //!
 //! - [`codec`]: the pure SCIP 2.0 codec (commands, reply framing, checksums,
 //!   character decoding, status and error codes);

@@ -1,5 +1,5 @@
 //! The `hokuyo` node: `{robot}/scan` from the device state machine, with
-//! stale-data reporting (DESIGN §2, §7; docs/protocols.md §4.1 #1: an
+//! stale-data reporting (docs/architecture.md §2, §7; docs/protocols.md §4.1 #1: an
 //! explicit "laser stale" state).
 //!
 //! One thread: the run loop wakes every millisecond, and each wake lets the

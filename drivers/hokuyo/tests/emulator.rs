@@ -1,6 +1,6 @@
 //! The driver against the UTM-30LX emulator, over a real pseudo-terminal and
 //! a real TCP socket, for every fault the emulator can inject
-//! (docs/protocols.md §1.14, §4.1; DESIGN §7).
+//! (docs/protocols.md §1.14, §4.1; docs/architecture.md §7).
 //!
 //! Every test checks the same safety properties on what really went over the
 //! wire (the emulator's record):

@@ -1,4 +1,4 @@
-//! The Pioneer 3-AT base driver (DESIGN §7): ARCOS over serial or TCP.
+//! The Pioneer 3-AT base driver (docs/architecture.md §7): ARCOS over serial or TCP.
 //!
 //! `codec` is the pure wire format, `transport` the byte links, `device` the
 //! connection state machine with its fail-safe (a host-side command timeout

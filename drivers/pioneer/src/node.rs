@@ -1,5 +1,5 @@
 //! The `pioneer` node: `{robot}/cmd` in, `{robot}/base` out — the same topics
-//! and types as the simulator, so a manifest swaps one for the other (DESIGN §6).
+//! and types as the simulator, so a manifest swaps one for the other (docs/architecture.md §6).
 //!
 //! One thread: the runtime's wait loop wakes on a command or every
 //! [`POLL_PERIOD`], and the device state machine does the rest (handshake,

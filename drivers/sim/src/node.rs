@@ -1,5 +1,5 @@
 //! The `sim` node: publishes every robot's driver topics and the clock, and
-//! takes their commands, in lockstep or in real time (DESIGN §3).
+//! takes their commands, in lockstep or in real time (docs/architecture.md §3).
 //!
 //! Lockstep, per step k: publish the sensor data of step k (scan, leader
 //! detection, base state, localisation of every robot), the ground truth, then

@@ -1,7 +1,7 @@
-//! Reading a robot's URDF into the simulator's [`RobotModel`] (DESIGN §6).
+//! Reading a robot's URDF into the simulator's [`RobotModel`] (docs/architecture.md §6).
 //!
 //! Links and joints come through `urdf-rs`. The Gazebo extension blocks, which
-//! urdf-rs drops (research/mcap_urdf.md §3.3), are read from the same text with
+//! urdf-rs drops (docs/architecture.md §6), are read from the same text with
 //! `roxmltree`: the diff-drive plugin with the body-velocity limits and the
 //! laser and camera sensors. Every value the simulator uses is validated, and
 //! an error names the file, the line and the element, so a broken description

@@ -1,8 +1,8 @@
-//! The simulator's geometry (DESIGN §6): laser rays, the camera's line of sight
+//! The simulator's geometry (docs/architecture.md §6): laser rays, the camera's line of sight
 //! and collisions, against the world's obstacles and the robots' footprints.
 //!
 //! parry2d does the shape queries and stays inside this module: the public API
-//! is f64 `[f64; 2]` and [`Pose2`] (DESIGN §10). parry2d 0.31 computes in f32,
+//! is f64 `[f64; 2]` and [`Pose2`] (docs/architecture.md §10). parry2d 0.31 computes in f32,
 //! so every query is first moved, in f64, into the shape's own frame, and a
 //! ray's origin is advanced to the shape's bounding circle before it is
 //! rounded to f32. The error is then f32 rounding of the shape's size (about

@@ -336,7 +336,7 @@ impl Simulation {
 
     /// Robot `i`'s laser scan for this step into `out`, if it has a laser and a
     /// scan is due (at most one per step: sensors faster than the tick are
-    /// sampled at the tick, DESIGN §3). Ranges are in the laser frame.
+    /// sampled at the tick, docs/architecture.md §3). Ranges are in the laser frame.
     pub fn scan(&mut self, i: usize, out: &mut LaserScan) -> bool {
         let now = self.time_ns();
         let t_s = self.time_s();

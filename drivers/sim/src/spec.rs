@@ -42,7 +42,7 @@ impl LaserSpec {
 }
 
 /// The camera that detects the leader (the ZED on the P3-AT): range limits,
-/// horizontal field of view, rate and measurement noise (DESIGN §6).
+/// horizontal field of view, rate and measurement noise (docs/architecture.md §6).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraSpec {
     /// Pose of the camera frame in the base frame (x along the optical axis).

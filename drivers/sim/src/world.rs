@@ -1,4 +1,4 @@
-//! World files: the static obstacles of a scenario (disks, boxes, walls; DESIGN §6).
+//! World files: the static obstacles of a scenario (disks, boxes, walls; docs/architecture.md §6).
 //!
 //! A world is TOML, read in two steps: serde structs with `deny_unknown_fields`
 //! (so a typo is an error, not a silently missing obstacle), then validation into

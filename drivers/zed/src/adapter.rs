@@ -531,7 +531,7 @@ fn empty(header: Header) -> LeaderDetection {
 /// Turns a silent camera into "leader not seen": once no frame has been accepted
 /// for `timeout_ns`, [`StaleWatch::poll`] gives an empty detection, and again
 /// every `timeout_ns` while the silence lasts (docs/protocols.md §3.6: silence
-/// means "pipeline dead", not "nobody there"; §5.3: staleness is a published state).
+/// means "pipeline dead", not "nobody there"; §5 item 3: staleness is a published state).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StaleWatch {
     timeout_ns: u64,

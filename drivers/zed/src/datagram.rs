@@ -5,7 +5,7 @@
 //! It is the binary form suggested in docs/protocols.md §3.6, extended by a
 //! version byte, an optional yaw per object and an "age unknown" value. Binary and
 //! fixed-layout rather than JSON: decoding is allocation-free (the adapter's
-//! steady-state loop must not touch the heap, DESIGN §4), every length is known
+//! steady-state loop must not touch the heap, docs/architecture.md §4), every length is known
 //! before a byte is read, and a CRC-32 catches corruption that UDP's 16-bit
 //! checksum lets through.
 //!

@@ -1,4 +1,4 @@
-//! The ZED leader-detection adapter (DESIGN §7, docs/protocols.md §3).
+//! The ZED leader-detection adapter (docs/architecture.md §7, docs/protocols.md §3).
 //!
 //! The first-generation ZED's SDK has no object detection, and the SDK is a C++/
 //! Python library with CUDA: the detector runs on the camera side, in its own

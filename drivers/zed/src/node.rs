@@ -1,7 +1,7 @@
 //! The `zed` node: receives detection datagrams on a UDP socket and publishes
 //! `{robot}/leader_detection`, one message per accepted camera frame.
 //!
-//! Deadlines and safe action (DESIGN §3, docs/protocols.md §5 item 3): a camera that
+//! Deadlines and safe action (docs/architecture.md §3, docs/protocols.md §5 item 3): a camera that
 //! sends no frame for `camera_timeout_ms` — silence, or only grab-error
 //! heartbeats — is stale; the node logs it once and publishes an empty detection
 //! ("leader not seen") at once and then every timeout until frames return. A

@@ -10,7 +10,7 @@ use super::{Header, message};
 // Tick
 // ---------------------------------------------------------------------------------------
 
-/// The control tick of DESIGN §3, `sim/clock` (or the robot's clock topic): published by
+/// The control tick of docs/architecture.md §3, `sim/clock` (or the robot's clock topic): published by
 /// the one tick source (the simulator, or a clock node / the base driver on a robot)
 /// once per period Ts. `header.stamp_ns` is the time of step `step`; every stage runs
 /// once per tick on the data of that tick.
@@ -70,7 +70,7 @@ macro_rules! code_enum {
 }
 
 code_enum! {
-    /// The controller strategy (DESIGN §2), chosen in the manifest.
+    /// The controller strategy (docs/architecture.md §2), chosen in the manifest.
     Strategy: u8 {
         /// Not controlling: commanding a stop.
         Stopped = 0,
@@ -106,7 +106,7 @@ code_enum! {
         NotStopped = 0,
         /// The strategy is `stopped` (by manifest or request).
         Commanded = 1,
-        /// An input missed its deadline (DESIGN §3).
+        /// An input missed its deadline (docs/architecture.md §3).
         InputDeadlineMissed = 2,
         /// No reference yet (Algorithm 5.3 history too short).
         NoReference = 3,

@@ -107,7 +107,7 @@ impl Serialize for SourceName {
     }
 }
 
-/// The common header of every message (DESIGN §2).
+/// The common header of every message (docs/architecture.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
 #[type_name("echelon/Header/v1")]

@@ -1,4 +1,4 @@
-//! The messages of DESIGN §2: one `#[repr(C)]`, fixed-size, `Copy`, `ZeroCopySend`
+//! The messages of docs/architecture.md §2: one `#[repr(C)]`, fixed-size, `Copy`, `ZeroCopySend`
 //! struct per topic type, each starting with a [`Header`].
 //!
 //! Layout rules, all checked at compile time by the `message!` macro below:
@@ -9,7 +9,7 @@
 //! - **no implicit padding**: every byte belongs to a field (holes are filled with
 //!   explicit reserved fields, always zero). A recorder that stores raw payloads then
 //!   stores only initialised, deterministic bytes, which the byte-for-byte identical
-//!   recordings of DESIGN §3 need;
+//!   recordings of docs/architecture.md §3 need;
 //! - only integers and floats (no `bool`, no Rust enum): every bit pattern that
 //!   arrives from another process or from a replayed file is a valid value. Enums are
 //!   carried as integer codes with typed accessors (`ControlStatus::strategy`), flags

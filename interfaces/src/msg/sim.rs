@@ -1,5 +1,5 @@
 //! The simulator's ground truth (for the recorder and the report only: no controller,
-//! estimator or driver may read it, DESIGN §1).
+//! estimator or driver may read it, docs/architecture.md §1).
 
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Serialize, Serializer};

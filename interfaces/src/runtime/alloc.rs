@@ -1,6 +1,6 @@
 //! Allocations per cycle of a node's loop, measured in the running process.
 //!
-//! DESIGN §4 promises that a node's steady-state loop does not touch the heap.
+//! docs/architecture.md §4 promises that a node's steady-state loop does not touch the heap.
 //! [`CountingAllocator`] is the process's global allocator in the `echelon`
 //! binary (one relaxed atomic add per allocation, nothing else); the wait loop
 //! reads the count at every cycle, and when the environment asks for it

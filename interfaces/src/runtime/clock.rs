@@ -1,5 +1,5 @@
 //! The stack clock. Nodes take time from here, never from `Instant::now()`
-//! (DESIGN §3): on a robot it is the monotonic clock; in lockstep simulation it is
+//! (docs/architecture.md §3): on a robot it is the monotonic clock; in lockstep simulation it is
 //! the simulator's clock, advanced by the ticks it publishes, so a recording does
 //! not depend on how fast the machine ran.
 

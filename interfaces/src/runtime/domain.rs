@@ -1,6 +1,6 @@
 //! Stack domains: one isolated iceoryx2 instance per launch.
 //!
-//! A domain is an iceoryx2 `global.prefix` (research/iceoryx2.md §3): every
+//! A domain is an iceoryx2 `global.prefix` (docs/architecture.md §12.2): every
 //! shared-memory object and file of the stack starts with it, so two stacks on
 //! one machine (two launches, or parallel tests) never meet.
 
@@ -144,7 +144,7 @@ impl Domain {
     /// Removes what the domain left on this machine once none of its processes
     /// runs: stale resources of dead nodes, then every file under `/dev/shm` and
     /// the iceoryx2 root whose name starts with the prefix (the per-prefix
-    /// management segment is kept by iceoryx2 by design, §1.7). Returns how many
+    /// management segment is kept by iceoryx2 by design, docs/architecture.md §12.3). Returns how many
     /// files were removed.
     ///
     /// Call it only when no process of the domain is alive.

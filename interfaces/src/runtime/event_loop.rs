@@ -1,4 +1,4 @@
-//! The wait loop every node runs (DESIGN §4): sleep until an input's
+//! The wait loop every node runs (docs/architecture.md §4): sleep until an input's
 //! notification, the interval, an input's deadline, or a termination signal;
 //! hand the wake to the node; repeat.
 //!
@@ -118,7 +118,7 @@ impl Source<'_> {
     }
 
     /// Takes the pending wake-up, so a node that reads nothing does not make
-    /// the loop spin (research/iceoryx2.md §1.4).
+    /// the loop spin (docs/architecture.md §12.1).
     fn consume(&self) {
         match self {
             Source::Listener(l) => {

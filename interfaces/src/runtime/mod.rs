@@ -1,4 +1,4 @@
-//! The node runtime: what every echelon process does the same way (DESIGN §4).
+//! The node runtime: what every echelon process does the same way (docs/architecture.md §4).
 //!
 //! Start-up: parse arguments (the binary's job), then [`Runtime::start`] joins
 //! the stack's iceoryx2 domain, cleans up dead nodes, applies real-time settings
@@ -40,7 +40,7 @@ pub use realtime::RealtimeSettings;
 use crate::msg::{Message, SourceName};
 use crate::topic::TopicName;
 
-/// How the stack is clocked (DESIGN §3).
+/// How the stack is clocked (docs/architecture.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
@@ -104,7 +104,7 @@ impl RuntimeError {
 }
 
 /// How long port creation keeps retrying the transient failures of a stack
-/// that is starting, or restarting after a crash (research/iceoryx2.md §5.1–5.4).
+/// that is starting, or restarting after a crash (docs/architecture.md §12.3).
 const CREATION_RETRY: Duration = Duration::from_secs(3);
 const CREATION_BACKOFF: Duration = Duration::from_millis(20);
 

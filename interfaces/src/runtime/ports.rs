@@ -1,6 +1,6 @@
 //! Typed ports: a publisher with its notifier, a subscriber with its listener.
 //!
-//! DESIGN §2: a topic is a pub-sub service plus an event service of the same
+//! docs/architecture.md §2: a topic is a pub-sub service plus an event service of the same
 //! name; a publisher sends, then notifies, and a consumer sleeps in a WaitSet on
 //! its listener. These two types make that pairing impossible to get wrong.
 
@@ -347,7 +347,7 @@ impl<T: Message + Debug> Subscription<T> {
 
     /// Takes the pending wake-ups off the listener without blocking. The event
     /// loop does this before it hands a wake to the node, so a WaitSet never spins
-    /// on a notification nobody consumed (research/iceoryx2.md §1.4).
+    /// on a notification nobody consumed (docs/architecture.md §12.1).
     pub fn clear_wakeups(&self) {
         let _ = self.listener.try_wait(|_| {});
     }

@@ -1,4 +1,4 @@
-//! Start-up readiness, as the launcher waits for it (DESIGN §5).
+//! Start-up readiness, as the launcher waits for it (docs/architecture.md §5).
 //!
 //! The launcher gives each child the write end of a pipe and its number in
 //! `ECHELON_READY_FD`; the child writes one line once its ports are open and it

@@ -1,5 +1,5 @@
 //! Real-time settings of a process: SCHED_FIFO priority, CPU affinity, locked
-//! memory (DESIGN §4). Asked for in a manifest, applied at start-up, and never
+//! memory (docs/architecture.md §4). Asked for in a manifest, applied at start-up, and never
 //! fatal: on a developer's laptop without `CAP_SYS_NICE` the stack still runs,
 //! with a warning that says what was not applied.
 

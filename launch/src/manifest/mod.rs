@@ -1,6 +1,6 @@
 //! Launch manifests: a TOML file (plus the files it includes, plus `--set` overrides) turned
 //! into one validated, typed [`Manifest`], or into one [`ManifestError`] that names the file,
-//! the line and the key at fault (DESIGN §5).
+//! the line and the key at fault (docs/architecture.md §5).
 //!
 //! ```toml
 //! name = "demo"                 # required, [a-z0-9_-]+
@@ -206,7 +206,7 @@ pub enum Mode {
     /// Every node runs on its own clock and trigger, as on the robot.
     #[default]
     Realtime,
-    /// The simulator steps the stack and waits for every node each step (DESIGN §3).
+    /// The simulator steps the stack and waits for every node each step (docs/architecture.md §3).
     Lockstep,
 }
 
@@ -266,7 +266,7 @@ pub struct Process {
     pub robot: Option<String>,
     /// The sub-domain this process joins (`{stack domain}-{domain}`), standing
     /// for another computer: its processes share memory with each other only,
-    /// and meet the rest of the stack through bridges (DESIGN §9). `None`:
+    /// and meet the rest of the stack through bridges (docs/architecture.md §9). `None`:
     /// the stack's own domain.
     pub domain: Option<String>,
     /// Processes that must be ready before this one starts, as written.

@@ -1,5 +1,5 @@
 //! The bridge: carries an allow-list of topics between stacks that run on
-//! different computers (DESIGN §9), over Zenoh.
+//! different computers (docs/architecture.md §9), over Zenoh.
 //!
 //! Each computer runs its stack in its own iceoryx2 domain; a bridge process
 //! joins that domain and one Zenoh session. It **exports** local topics (reads
@@ -16,7 +16,7 @@
 //! sees the topic come and go with its producer, and a lockstep simulator
 //! waiting for a controller's command publisher waits for the real one.
 //!
-//! Why not iceoryx2-link (research/iceoryx2.md §2): it relays each service on
+//! Why not iceoryx2-link (docs/architecture.md §9): it relays each service on
 //! its own, so the order between topics is not kept, and a lockstep stack
 //! needs it (a tick must not overtake its step's data); it mirrors services
 //! with iceoryx2's default limits rather than a topic's own; it keeps no

@@ -1,5 +1,5 @@
 //! The control tick on a robot. In simulation the simulator publishes
-//! `sim/clock`, one tick per step, and every stage runs once per tick (DESIGN §3).
+//! `sim/clock`, one tick per step, and every stage runs once per tick (docs/architecture.md §3).
 //! On a robot nothing steps the world, so this process is the one tick source:
 //! a tick every Ts of the monotonic clock, stamped with the time it is due
 //! (not when the process happened to wake), so stages see a steady period.

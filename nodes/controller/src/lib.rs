@@ -1,4 +1,4 @@
-//! The `controller` process (DESIGN §2): turns the pipeline's output of a tick into
+//! The `controller` process (docs/architecture.md §2): turns the pipeline's output of a tick into
 //! the robot's velocity command of that tick.
 //!
 //! Strategies, chosen by `strategy` in the parameters:

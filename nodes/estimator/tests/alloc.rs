@@ -1,4 +1,4 @@
-//! The steady-state step does not allocate (DESIGN §4): a counting allocator over
+//! The steady-state step does not allocate (docs/architecture.md §4): a counting allocator over
 //! every path of `ParticleFilter::step` and of the node's per-tick logic.
 
 // Test helpers fail by panicking.

@@ -1,5 +1,5 @@
 //! The recorder: every topic of the stack into one MCAP file that opens in
-//! Foxglove and can be replayed into the stack (DESIGN §8).
+//! Foxglove and can be replayed into the stack (docs/architecture.md §8).
 //!
 //! # What the file holds
 //!

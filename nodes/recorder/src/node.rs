@@ -391,7 +391,7 @@ pub fn run(
 
 /// Syncs what has been written so far to the disk about once a second of
 /// stack time, on a thread of its own so the recorder's loop never waits for
-/// the disk: a power cut loses little more than a crash (DESIGN §8: the last
+/// the disk: a power cut loses little more than a crash (docs/architecture.md §8: the last
 /// second), and the final sync has a second's worth left to do. Starting the
 /// kernel's writeback (`sync_file_range`) was not enough: on a virtual disk
 /// the final `fsync` still flushed the whole run (0.17 s for 170 MB here).

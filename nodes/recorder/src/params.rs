@@ -13,7 +13,7 @@ use crate::{RecordingOptions, TfSource};
 pub enum CompressionKind {
     /// LZ4 (frame format), on the recorder's own thread: the default. Several
     /// times cheaper than zstd per byte, so the recorder keeps up with a
-    /// CPU-bound lockstep stack (research/mcap_urdf.md: Foxglove reads both).
+    /// CPU-bound lockstep stack (Foxglove reads both).
     Lz4,
     /// zstd at its default level: about a third smaller files, at several times
     /// the CPU (for archiving, or where the disk is the bottleneck).
@@ -35,7 +35,7 @@ pub struct RecorderParams {
     /// Target uncompressed chunk size, KiB (a flush also closes a chunk).
     pub chunk_size_kib: u64,
     /// Close the chunk and flush the file every this much stack time, ms: what a
-    /// crash can lose at most (DESIGN §8: one second).
+    /// crash can lose at most (docs/architecture.md §8: one second).
     pub flush_interval_ms: u64,
     /// The leader-track view (up to 1024 poses) at most this often, ms of stack
     /// time (0: every message). The raw channel keeps every message.

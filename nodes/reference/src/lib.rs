@@ -271,7 +271,7 @@ fn distance(a: &Pose2, b: &Pose2) -> f64 {
 const AHEAD: usize = 32;
 
 /// v_l at a track's stamp: the newest `{leader}/base` sample not newer than the
-/// stamp (DESIGN §3). Samples newer than the track wait for the next one (in real
+/// stamp (docs/architecture.md §3). Samples newer than the track wait for the next one (in real
 /// time the leader's base of the next tick can arrive first); if more than
 /// `AHEAD` (32) wait, the oldest of them become the current one.
 #[derive(Debug, Clone)]
