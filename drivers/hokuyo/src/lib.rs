@@ -10,6 +10,15 @@
 //! - [`node`]: the IPC glue; [`params`]: its typed parameters;
 //! - `emulator` (feature `test-support`): a UTM-30LX on a pseudo-terminal or
 //!   TCP, with injectable faults, speaking the real byte protocol.
+//!
+//! # Ports
+//!
+//! Node kind `hokuyo`, one per robot `{r}` (docs/architecture.md §7):
+//!
+//! | | topic / device | type |
+//! |---|---|---|
+//! | in | the sensor: `device` (USB-CDC serial) or `tcp` (the -EW, port 10940) | SCIP 2.0 |
+//! | out | `{r}/scan`, one per scan (40 Hz), never a stale one | [`LaserScan`](interfaces::msg::LaserScan) |
 
 pub mod codec;
 pub mod device;

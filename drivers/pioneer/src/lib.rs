@@ -7,6 +7,16 @@
 //! `{robot}/cmd` in, `{robot}/base` out, as the simulator does.
 //! `emulator` (feature `test-support`) is an ARCOS robot on a pseudo-terminal
 //! or a TCP socket, with injectable faults.
+//!
+//! # Ports
+//!
+//! Node kind `pioneer`, one per robot `{r}` (docs/architecture.md §7):
+//!
+//! | | topic / device | type |
+//! |---|---|---|
+//! | in | `{r}/cmd` | [`BaseCommand`](interfaces::msg::BaseCommand) |
+//! | in / out | the robot: `device` (serial) or `tcp` (MobileSim, port 8101) | ARCOS |
+//! | out | `{r}/base`, one per SIP (10 Hz) | [`BaseState`](interfaces::msg::BaseState) |
 
 pub mod codec;
 pub mod device;

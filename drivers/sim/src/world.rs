@@ -31,7 +31,7 @@ use serde::Deserialize;
 use thiserror::Error;
 use toml::Spanned;
 
-/// Wall thickness when the file gives none [m].
+/// Wall thickness when the file gives none (m).
 pub const DEFAULT_WALL_THICKNESS_M: f64 = 0.1;
 
 /// A validated world: obstacles in file order, so that everything derived from

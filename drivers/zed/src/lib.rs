@@ -12,6 +12,15 @@
 //! - [`node`]: the UDP socket and the publication;
 //! - `replay` (feature `test-support`): a sender of a known trajectory, for the
 //!   tests and for running the adapter without a camera.
+//!
+//! # Ports
+//!
+//! Node kind `zed`, one per robot `{r}` with a camera (docs/architecture.md §7):
+//!
+//! | | topic / socket | type |
+//! |---|---|---|
+//! | in | UDP `bind` (127.0.0.1:5560): one datagram per camera frame | DATAGRAM.md v1 |
+//! | out | `{r}/leader_detection`, one per accepted frame; an empty one while the camera is stale | [`LeaderDetection`](interfaces::msg::LeaderDetection) |
 
 pub mod adapter;
 pub mod datagram;

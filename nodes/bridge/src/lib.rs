@@ -26,6 +26,20 @@
 //!
 //! The pure parts live here: parameters, the frame codec, the counters. The
 //! Zenoh session and the ports are in [`node`].
+//!
+//! # Ports
+//!
+//! Node kind `bridge` (docs/architecture.md §9):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in | every topic of `export`, from the local domain | its own ([`interfaces::topic::names`]) |
+//! | in | `sim/clock`, for the stack time of the `outage` drill | [`Tick`](interfaces::msg::Tick) |
+//! | out | every topic of `import`, into the local domain, with its original header | its own |
+//! | out | `bridge/{name}/status`, every `status_interval_ms` | [`BridgeStatus`] |
+//! | in / out | Zenoh: `echelon/data/{name}/{topic}`, liveliness `echelon/alive/{name}/{topic}` | one frame per sample |
+//!
+//! Any topic of the stack but the simulator's ground truth can be listed.
 
 pub mod node;
 

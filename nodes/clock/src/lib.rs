@@ -3,6 +3,15 @@
 //! On a robot nothing steps the world, so this process is the one tick source:
 //! a tick every Ts of the monotonic clock, stamped with the time it is due
 //! (not when the process happened to wake), so stages see a steady period.
+//!
+//! # Ports
+//!
+//! Node kind `clock`, one per robot stack (docs/architecture.md §3):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in | the monotonic clock, every `period_s` | — |
+//! | out | `sim/clock` | [`Tick`](interfaces::msg::Tick) |
 
 pub mod node;
 

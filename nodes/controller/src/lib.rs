@@ -18,6 +18,23 @@
 //! functions and potential of docs/algorithms.md §2) and [`flexibility`] (Theorems 5.1 and
 //! 5.2, for `echelon check` and `echelon flexibility`). [`obstacle`] extracts the
 //! nearest laser point. Everything but [`node`] is pure (no IPC).
+//!
+//! # Ports
+//!
+//! Node kind `controller`, one per robot `{r}` (docs/architecture.md §2). Every strategy
+//! publishes `{r}/cmd` ([`BaseCommand`](interfaces::msg::BaseCommand), saturated to the robot's limits) and
+//! `{r}/control_status` ([`ControlStatus`](interfaces::msg::ControlStatus): strategy, region, G, W, stop reason) once
+//! per tick; what it reads depends on the strategy:
+//!
+//! | strategy | in | types |
+//! |---|---|---|
+//! | `flexible` | `{r}/reference` (trigger), `{r}/leader_estimate`, `{r}/scan`, `{r}/base` | [`Reference`](interfaces::msg::Reference), [`RelativePoseEstimate`](interfaces::msg::RelativePoseEstimate), [`LaserScan`](interfaces::msg::LaserScan), [`BaseState`](interfaces::msg::BaseState) |
+//! | `path` | `sim/clock` (trigger), `{r}/pose`, `{r}/scan` | [`Tick`](interfaces::msg::Tick), [`LocalisationPose`](interfaces::msg::LocalisationPose), [`LaserScan`](interfaces::msg::LaserScan) |
+//! | `leader_follower` | `sim/clock` (trigger), `{r}/leader_detection`, `{r}/scan`, `{r}/base` | [`Tick`](interfaces::msg::Tick), [`LeaderDetection`](interfaces::msg::LeaderDetection), [`LaserScan`](interfaces::msg::LaserScan), [`BaseState`](interfaces::msg::BaseState) |
+//! | `virtual_structure` | `sim/clock` (trigger), `{r}/pose`, `fleet/reference`, `{r}/scan`, `fleet/{n}/pose` of the others | [`Tick`](interfaces::msg::Tick), [`LocalisationPose`](interfaces::msg::LocalisationPose), [`FormationReference`](interfaces::msg::FormationReference), [`LaserScan`](interfaces::msg::LaserScan), [`LocalisationPose`](interfaces::msg::LocalisationPose) |
+//!
+//! `virtual_structure` also publishes `fleet/{r}/pose` ([`LocalisationPose`](interfaces::msg::LocalisationPose)), the
+//! pose it used, first thing in its tick.
 
 pub mod constraints;
 pub mod flexibility;

@@ -5,6 +5,13 @@
 //! can see a restarted relay from the data alone.
 //!
 //! `lib.rs` is the logic (no IPC); `node.rs` is the glue.
+//!
+//! # Ports
+//!
+//! | node kind | in | out |
+//! |---|---|---|
+//! | `ticker` | its interval (`rate_hz`) | the `output` topic, [`Stamp`] |
+//! | `relay` | the `input` topic, [`Stamp`] | the `output` topic, [`Stamp`] |
 
 pub mod node;
 

@@ -28,9 +28,24 @@
 //! and sin θ; small-angle series), tested against [`time_update_one`] (which is
 //! (5.19) written with `interfaces::robot_model::diff_drive_step` and
 //! `Pose2::between`) and against libm. That is what makes L = 6000 fit well inside a
-//! 33 ms tick (see [`bench`]).
+//! 33 ms tick (see [`bench()`]).
 //!
 //! `node.rs` is the IPC glue; this file has no IPC in it.
+//!
+//! # Ports
+//!
+//! Node kind `estimator`, one per follower `{r}` whose leader is `{leader}`
+//! (docs/architecture.md §2):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in, trigger | `sim/clock` | [`Tick`](interfaces::msg::Tick) |
+//! | in | `{r}/leader_detection` | [`LeaderDetection`] |
+//! | in | `{r}/base` (the follower's encoders) | [`BaseState`](interfaces::msg::BaseState) |
+//! | in | `{leader}/base` (the leader's wheel speeds, possibly bridged) | [`BaseState`](interfaces::msg::BaseState) |
+//! | out | `{r}/leader_estimate`, once per tick | [`RelativePoseEstimate`] |
+//!
+//! Parameters: [`Params`] (Table 5.1 by default).
 
 mod kernel;
 pub mod node;

@@ -6,6 +6,15 @@
 //! `path` strategy — runs on the robot, its waypoints then read in the frame
 //! the robot started in. It drifts as odometry does; the covariance is left at
 //! zero ("not estimated"), which consumers must not read as certainty.
+//!
+//! # Ports
+//!
+//! Node kind `odometry`, one per robot `{r}` without localisation:
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in, trigger | `{r}/base` | [`BaseState`] |
+//! | out | `{r}/pose`, once per base message | [`LocalisationPose`] |
 
 pub mod node;
 

@@ -11,6 +11,16 @@
 //!   oldest, append the new estimate.
 //!
 //! `node.rs` is the glue; nothing here touches IPC or allocates after `new`.
+//!
+//! # Ports
+//!
+//! Node kind `reconstructor`, one per follower `{r}` (docs/architecture.md §2):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in, trigger | `{r}/leader_estimate` | [`RelativePoseEstimate`](interfaces::msg::RelativePoseEstimate) |
+//! | in | `{r}/base` | [`BaseState`] |
+//! | out | `{r}/leader_track`, once per estimate | [`LeaderTrack`] |
 
 pub mod node;
 

@@ -82,6 +82,16 @@
 //! stops at the first damage and says what and at which byte, tells a file
 //! cut short (a killed writer) from a damaged one, and counts bytes after the
 //! end of the recording (see `readback`).
+//!
+//! # Ports
+//!
+//! Node kind `recorder`, one per stack (docs/architecture.md §8):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in | every topic the stack's processes publish, `sim/truth` included | each its own |
+//! | out | `recorder/progress`: the newest tick written completely | [`Tick`](interfaces::msg::Tick) |
+//! | out | the MCAP file (`--record PATH`, or `runs/<name>-<UTC time>.mcap`) | — |
 
 pub mod node;
 pub mod params;

@@ -17,6 +17,17 @@
 //! behind it is where the follower should have been, not where it should be.
 //!
 //! `node.rs` is the glue; nothing here touches IPC or allocates.
+//!
+//! # Ports
+//!
+//! Node kind `reference`, one per follower `{r}` whose leader is `{leader}`
+//! (docs/architecture.md §2):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in, trigger | `{r}/leader_track` | [`LeaderTrack`](interfaces::msg::LeaderTrack) |
+//! | in | `{leader}/base` (v_l, possibly bridged) | [`BaseState`](interfaces::msg::BaseState) |
+//! | out | `{r}/reference`, once per track | [`Reference`](interfaces::msg::Reference) |
 
 pub mod node;
 

@@ -10,6 +10,15 @@
 //! catches up to the tick's step and publishes the same reference it would have.
 //!
 //! Pure: no IPC ([`node`] is the glue).
+//!
+//! # Ports
+//!
+//! Node kind `virtual_leader`, one per stack (docs/architecture.md §2):
+//!
+//! | | topic | type |
+//! |---|---|---|
+//! | in, trigger | `sim/clock` | [`Tick`](interfaces::msg::Tick) |
+//! | out | `fleet/reference`, once per tick | [`FormationReference`](interfaces::msg::FormationReference) |
 
 pub mod node;
 pub mod params;
