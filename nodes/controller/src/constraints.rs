@@ -31,7 +31,7 @@ pub enum ConstraintError {
 }
 
 /// `−s²/w² + 2s/w`: the quadratic ramp from 0 (s = 0) to 1 (s = w) shared by every
-/// function of §2.
+/// function of docs/algorithms.md §2.
 #[inline]
 fn ramp(s: f64, w: f64) -> f64 {
     let t = s / w;

@@ -309,7 +309,7 @@ pub fn flexible(
 }
 
 /// F_pr: {0} (if straight motion is admissible) unless every p = 0, when holding the
-/// leader's heading costs nothing and F_pr = F_spr (§5.2.1).
+/// leader's heading costs nothing and F_pr = F_spr (thesis §5.2.1).
 pub fn perfect_rigid(
     slots: &[Slot],
     v_l: f64,

@@ -1,4 +1,4 @@
-//! Chapter 5's follower controller (§5.3.4): the reference-tracking law (5.21) in
+//! Chapter 5's follower controller (thesis §5.3.4): the reference-tracking law (5.21) in
 //! the safe region, the multi-objective law (5.26, 5.31) in the transition and
 //! dangerous regions, with the regions labelled by W (docs/algorithms.md §2, §5).
 //!

@@ -392,7 +392,7 @@ impl Formation {
 
 impl VirtualStructureParams {
     /// The formation: slots checked, links resolved (or the default tree), and the
-    /// link graph connected (N_f must keep the whole group connected, §3.1.5).
+    /// link graph connected (N_f must keep the whole group connected, thesis §3.1.5).
     pub fn formation(&self) -> Result<Formation, ParamsError> {
         let invalid = |reason: String| ParamsError::Invalid {
             key: "virtual_structure.slots",

@@ -1,4 +1,4 @@
-//! Chapter 3's virtual-structure formation tracking (§3.1–3.2, docs/algorithms.md §3): each
+//! Chapter 3's virtual-structure formation tracking (thesis §3.1–3.2, docs/algorithms.md §3): each
 //! robot tracks its slot of a rigid structure carried by a virtual leader, with the
 //! multi-region law (3.11)–(3.13): tracking with the saturated g(p̃) in the safe
 //! region, the bounded potential of (3.10) over obstacle, inter-robot and
@@ -33,12 +33,12 @@ pub struct VirtualStructureConfig {
     /// R, δ_c, µ_c of (3.7, 3.8); R is also the range that defines N(i).
     pub link: Connectivity,
     /// R_s (m): with no obstacle point seen, a virtual one at this distance (≥ r_o +
-    /// δ_o, so it has no effect; §3.1.3).
+    /// δ_o, so it has no effect; thesis §3.1.3).
     pub sensing_range_m: f64,
 }
 
 /// p_d,i = [x_d, y_d]ᵀ + R(θ_d) ˡp_i: the slot `slot` (in the virtual leader's frame
-/// {l}, x ahead, y left) in `{g}` (the homogeneous transform T of §3.1.1).
+/// {l}, x ahead, y left) in `{g}` (the homogeneous transform T of thesis §3.1.1).
 #[inline]
 pub fn slot_position(reference: &Pose2, slot: [f64; 2]) -> [f64; 2] {
     reference.transform_point(slot)
@@ -114,7 +114,7 @@ pub struct VirtualStructureStep {
 impl VirtualStructureConfig {
     /// G = G_o G_n G_c and W = W_o W_n W_c (3.3)–(3.9) at robot position `p`, against
     /// the nearest obstacle point `obstacle` (`{g}`; a virtual one at R_s when none is
-    /// seen), every neighbour within the communication range R (N(i), §3.1.2) and
+    /// seen), every neighbour within the communication range R (N(i), thesis §3.1.2) and
     /// every linked one (N_f(i); a link beyond R has c = 0, so G = 0). Returns the
     /// product and (|N(i)|, |N_f(i)|).
     pub fn constraints(
@@ -417,7 +417,7 @@ mod tests {
                 "∇ϕ {:?} vs {:?}", grad, fd);
         }
 
-        /// The input bounds of §3 by region, over random configurations: safe ‖u‖ ≤
+        /// The input bounds of docs/algorithms.md §3 by region, over random configurations: safe ‖u‖ ≤
         /// ‖p̂̇_d‖ + ζ, dangerous ‖u‖ ≤ (2k/(αγ^α))(1/δ_o + |N|/δ_n + |N_f|/δ_c), and the
         /// general W(‖p̂̇_d‖ + ζ) + (k/(αγ^α)) Σ b_j everywhere (transition included).
         #[test]

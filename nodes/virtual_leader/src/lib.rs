@@ -1,4 +1,4 @@
-//! The virtual leader of chapter 3 (§3.1.1, §3.3.1): the formation reference
+//! The virtual leader of chapter 3 (thesis §3.1.1, §3.3.1): the formation reference
 //! x_d = (x_d, y_d, θ_d), a unicycle (3.1) driven by a (v, ω) profile of time, which
 //! every robot of the virtual structure turns into its own slot (docs/algorithms.md §3).
 //!
