@@ -13,6 +13,7 @@ mod bench;
 mod bridge;
 mod check;
 mod distributed;
+mod docs;
 mod faults;
 mod hokuyo;
 mod leader_follower;

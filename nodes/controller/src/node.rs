@@ -23,7 +23,7 @@
 //! lockstep simulator starts stepping when it sees that publisher.
 //!
 //! Inputs are sampled at the trigger as the newest message not newer than t_k
-//! (DESIGN §3); one newer message is held back for a later tick.
+//! (docs/architecture.md §3); one newer message is held back for a later tick.
 
 use std::time::Duration;
 

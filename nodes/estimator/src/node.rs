@@ -76,7 +76,7 @@ pub fn run(
     let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
     let mut ticks = Pending::<Tick, TICKS>::new();
     // The leader's wheels may come from another computer, over a link that
-    // can drop (DESIGN §9): wait for them, but not on every tick of an outage.
+    // can drop (docs/architecture.md §9): wait for them, but not on every tick of an outage.
     let mut leader_wait = interfaces::runtime::StampWait::new();
     let spec = LoopSpec::new().input(clock.listener());
     let exit = rt

@@ -54,7 +54,7 @@ pub fn run(
     let mut no_speed_logged = false;
 
     let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
-    // The leader's base may come over a link that can drop (DESIGN §9).
+    // The leader's base may come over a link that can drop (docs/architecture.md §9).
     let mut leader_wait = interfaces::runtime::StampWait::new();
     rt.ready();
     tracing::info!(
