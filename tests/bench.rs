@@ -125,18 +125,15 @@ fn files_containing(dir: &std::path::Path, part: &str) -> Vec<std::path::PathBuf
 /// printed nothing for minutes. Now every bench has an overall timeout: past
 /// it, the bench fails, says how long it ran and what it was doing, and leaves
 /// no process and no shared memory behind.
-#[test]
-fn a_bench_past_its_timeout_fails_saying_where_it_stood_and_leaves_nothing() {
-    // 100 000 samples take a minute or more; a 3 s timeout ends it early.
+/// Runs `echelon bench {bench} {args…} --timeout-s 3`, which cannot finish in
+/// 3 s: it must fail saying how long it ran and what it was doing, print no
+/// result, and leave no process or shared memory of its domains
+/// (`{stem}-{pid:x}-…`, for each of `stems`) behind.
+fn past_its_timeout(bench: &str, args: &[&str], stems: &[&str]) {
     let child = Command::new(support::echelon())
-        .args([
-            "bench",
-            "latency",
-            "--samples",
-            "100000",
-            "--timeout-s",
-            "3",
-        ])
+        .args(["bench", bench])
+        .args(args)
+        .args(["--timeout-s", "3"])
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
@@ -147,19 +144,17 @@ fn a_bench_past_its_timeout_fails_saying_where_it_stood_and_leaves_nothing() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success(), "the bench succeeded: {stderr}");
     assert!(
-        stderr.contains("echelon bench latency: ran ")
+        stderr.contains(&format!("echelon bench {bench}: ran "))
             && stderr.contains("no result within its timeout of 3 s")
-            && stderr.contains("last progress \"latency: "),
+            && stderr.contains(&format!("last progress \"{bench}: ")),
         "the bench did not say where it stood:\n{stderr}"
     );
     assert!(output.stdout.is_empty(), "a result was printed");
 
-    // The bench's domains are named `{stem}-{pid:x}-…`: none of their
-    // processes or files may remain.
     let tag = format!("-{pid:x}-");
     let mut left = Vec::new();
     let gone = support::wait_until(std::time::Duration::from_secs(20), || {
-        left = ["benchlatency", "bench", "benchchain"]
+        left = stems
             .iter()
             .flat_map(|stem| processes_in_domains(&format!("{stem}{tag}")))
             .collect();
@@ -170,8 +165,30 @@ fn a_bench_past_its_timeout_fails_saying_where_it_stood_and_leaves_nothing() {
         .into_iter()
         .filter(|p| {
             let name = p.file_name().unwrap().to_string_lossy().into_owned();
-            name.starts_with("bench")
+            stems.iter().any(|stem| name.starts_with(stem))
         })
         .collect();
-    assert!(files.is_empty(), "the bench left shared memory: {files:?}");
+    assert!(
+        files.is_empty(),
+        "the bench left shared memory: {files:?}\n{stderr}"
+    );
+}
+
+#[test]
+fn a_bench_past_its_timeout_fails_saying_where_it_stood_and_leaves_nothing() {
+    // 100 000 samples take a minute or more.
+    past_its_timeout(
+        "latency",
+        &["--samples", "100000"],
+        &["benchlatency", "bench", "benchchain"],
+    );
+}
+
+#[test]
+fn a_bench_stopped_inside_its_own_loop_leaves_no_helper_and_no_shared_memory() {
+    // The ipc bench's ping-pong runs in the bench process with a peer
+    // process: the watchdog's SIGTERM ends its wait with an error, and the
+    // bench returns early, past its own clean-up (the peer, killed only when
+    // the bench exited, left its shared memory behind).
+    past_its_timeout("ipc", &["--samples", "100000000"], &["bench"]);
 }

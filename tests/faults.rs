@@ -403,21 +403,24 @@ fn lockstep_simulator_paused_changes_nothing_in_the_recording() {
     }
 }
 
-/// Every stretch of `recording` without a ground truth that no named gap
-/// covers: what was lost unsaid. In lockstep every step has its truth; in
-/// real time a simulator late on a loaded machine skips a step or two (and
-/// logs it), so only a longer hole counts there.
+/// Every stretch of `recording` between two ground truths that lost
+/// something and that no named gap covers: what was lost unsaid. A loss is
+/// a jump in the simulator's sequence numbers (a message published and not
+/// recorded); in lockstep also a step missing (every step has its truth). In
+/// real time a simulator that did not run in time (a loaded machine) skips
+/// its steps, publishing nothing for them and logging it: a hole in time
+/// with consecutive sequence numbers lost nothing.
 fn unnamed_holes(recording: &echelon::report::Recording, mode: Mode) -> Vec<(u64, u64)> {
     let step_ns = 33_300_000u64;
-    let longest_ok = match mode {
-        Mode::Lockstep => step_ns * 3 / 2,
-        Mode::Realtime => step_ns * 7 / 2,
-    };
     recording
         .truths
         .windows(2)
+        .filter(|w| {
+            w[1].header.seq != w[0].header.seq + 1
+                || (mode == Mode::Lockstep
+                    && w[1].header.stamp_ns - w[0].header.stamp_ns > step_ns * 3 / 2)
+        })
         .map(|w| (w[0].header.stamp_ns, w[1].header.stamp_ns))
-        .filter(|(a, b)| b - a > longest_ok)
         .filter(|(a, b)| {
             !recording
                 .gaps_ns

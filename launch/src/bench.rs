@@ -239,7 +239,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
         crate::bench_watchdog::start(name, Duration::from_secs_f64(seconds))?;
     }
-    match args.which {
+    let result = match args.which {
         BenchKind::Ipc { samples, json } => ipc(samples, json),
         BenchKind::Sim { seconds, json } => crate::bench_sim::run(seconds, json),
         BenchKind::Recorder {
@@ -283,7 +283,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
             domain,
             socket,
         } => peer(&transport, size, samples, domain, socket),
-    }
+    };
+    // Success or not, nothing of the bench outlives it.
+    crate::bench_watchdog::finish();
+    result
 }
 
 /// The name and default timeout (s) of a bench the watchdog guards; `None` for

@@ -124,6 +124,26 @@ fn describe(started: Instant) -> String {
 /// The bench did not stop by itself: kill its helpers, remove its shared
 /// memory, exit.
 fn force_stop() -> ! {
+    let (children, domains) = clean_up();
+    eprintln!(
+        "echelon bench: stopped by its watchdog ({children} helper process(es) killed, {domains} domain(s) cleaned)"
+    );
+    std::process::exit(EXIT_TIMED_OUT)
+}
+
+/// The bench has returned, with its result or with an error: helpers still
+/// running are killed and reaped, and its domains' shared memory removed. A
+/// bench that fails half-way (its watchdog's SIGTERM ended a wait in its own
+/// loop, a peer died) returns early past its own clean-up; without this its
+/// helpers died only with it (`PR_SET_PDEATHSIG`, SIGKILL) and left their
+/// shared memory behind.
+pub fn finish() {
+    clean_up();
+}
+
+/// Kills the helpers that are still running, reaps them, then removes the
+/// registered domains' shared memory; returns how many of each.
+fn clean_up() -> (usize, usize) {
     let (children, domains) = match state().as_mut() {
         Some(s) => (
             std::mem::take(&mut s.children),
@@ -131,24 +151,26 @@ fn force_stop() -> ! {
         ),
         None => (Vec::new(), Vec::new()),
     };
-    for pid in &children {
-        // SAFETY: kill only sends a signal; a pid that already exited and was
-        // reaped is at worst ESRCH.
+    let mut killed = 0;
+    for &pid in &children {
+        let pid = pid as libc::pid_t;
+        let mut status = 0;
+        // SAFETY: waitpid and kill on a child of this process. A child not
+        // yet reaped keeps its pid (no other process can have it), so only
+        // our own running helpers are killed; one its owner has reaped
+        // answers ECHILD and is left alone.
         unsafe {
-            libc::kill(*pid as libc::pid_t, libc::SIGKILL);
+            if libc::waitpid(pid, &mut status, libc::WNOHANG) == 0 {
+                libc::kill(pid, libc::SIGKILL);
+                libc::waitpid(pid, &mut status, 0);
+                killed += 1;
+            }
         }
     }
-    // Give the killed helpers a moment to be gone before their resources are.
-    std::thread::sleep(Duration::from_millis(200));
     for domain in &domains {
         let _ = domain.remove_resources();
     }
-    eprintln!(
-        "echelon bench: stopped by its watchdog ({} helper process(es) killed, {} domain(s) cleaned)",
-        children.len(),
-        domains.len()
-    );
-    std::process::exit(EXIT_TIMED_OUT)
+    (killed, domains.len())
 }
 
 /// Prints a progress line of `bench` and remembers it for the watchdog.
