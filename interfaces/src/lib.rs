@@ -7,6 +7,8 @@ pub mod msg;
 pub mod robot_model;
 pub mod runtime;
 pub mod seed;
+#[cfg(feature = "test-support")]
+pub mod testing;
 pub mod topic;
 pub mod user_file;
 

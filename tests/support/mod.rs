@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use interfaces::runtime::{Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig};
 
@@ -71,20 +71,7 @@ pub fn test_runtime(domain: &Domain, name: &str) -> Runtime {
     .unwrap()
 }
 
-/// Polls `condition` until it holds or `timeout` passes; the poll period is
-/// short, and the timeout is only a failure bound, never a waited-for time.
-pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if condition() {
-            return true;
-        }
-        if Instant::now() >= deadline {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
+pub use interfaces::testing::wait_until;
 
 /// A launched stack; stopped (SIGINT, then SIGKILL) when dropped.
 pub struct LaunchedStack {

@@ -8,8 +8,8 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use controller::flexible::{TrackingGains, tracking_law};
 use controller::{ControllerParams, run};
@@ -19,9 +19,8 @@ use interfaces::msg::{
     RelativePoseEstimate, StopReason, Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits, unicycle_step};
-use interfaces::runtime::{
-    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig, Subscription,
-};
+use interfaces::runtime::{Mode, Placement, RobotInfo, Subscription};
+use interfaces::testing::{lockstep_runtime, runtime, unique_domain, wait_until};
 use interfaces::topic::names;
 
 // --- allocation counting, opted in per thread ---------------------------------------
@@ -54,28 +53,6 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
 
-// --- harness -------------------------------------------------------------------------
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-fn runtime(domain: &Domain, name: &str) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Lockstep,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
 fn p3at() -> VelocityLimits {
     VelocityLimits::new(-1.2, 1.2, 5.235988).unwrap()
 }
@@ -89,17 +66,6 @@ fn robot(name: &str) -> RobotInfo {
 }
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
-
-fn wait_until(mut f: impl FnMut() -> bool) -> bool {
-    let end = Instant::now() + TIMEOUT;
-    while Instant::now() < end {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_micros(200));
-    }
-    false
-}
 
 /// 271 beams 1° apart over [−135°, 135°] from a laser at the P3-AT mount, all at
 /// 20 m except `points` (body-frame points, each put on its nearest beam).
@@ -128,7 +94,7 @@ fn answer(
     t: u64,
 ) -> (ControlStatus, BaseCommand) {
     let (mut s, mut c) = (None, None);
-    let ok = wait_until(|| {
+    let ok = wait_until(TIMEOUT, || {
         status
             .for_each(|m| {
                 assert!(s.is_none(), "two statuses for one trigger");
@@ -170,14 +136,14 @@ fn the_flexible_controller_answers_every_reference_and_stops_by_contract() {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "f1/controller");
+        let rt = lockstep_runtime(&node_domain, "f1/controller");
         tx.send(rt.shutdown_handle()).unwrap();
         COUNT.with(|c| c.set(true));
         run(&rt, &flexible_params(), &placement).unwrap()
     });
     let shutdown = rx.recv().unwrap();
 
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let status = rt.subscribe(&names::CONTROL_STATUS.of("f1")).unwrap();
     let cmd = rt.subscribe(&names::CMD.of("f1")).unwrap();
     let mut base = rt.publish(&names::BASE.of("f1")).unwrap();
@@ -189,7 +155,7 @@ fn the_flexible_controller_answers_every_reference_and_stops_by_contract() {
     let watch_scan = rt.subscribe(&names::SCAN.of("f1")).unwrap();
     let watch_reference = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
     assert!(
-        wait_until(|| cmd.port_counts().0 == 1),
+        wait_until(TIMEOUT, || cmd.port_counts().0 == 1),
         "no command publisher"
     );
     // When the command publisher exists, every input already has the controller's
@@ -319,19 +285,19 @@ fn the_path_controller_drives_to_the_end_on_the_clock_and_stands() {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "leader/controller");
+        let rt = lockstep_runtime(&node_domain, "leader/controller");
         tx.send(rt.shutdown_handle()).unwrap();
         run(&rt, &params, &placement).unwrap()
     });
     let shutdown = rx.recv().unwrap();
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let status = rt.subscribe(&names::CONTROL_STATUS.of("leader")).unwrap();
     let cmd = rt.subscribe(&names::CMD.of("leader")).unwrap();
     let mut pose_out = rt.publish(&names::POSE.of("leader")).unwrap();
     let mut scans = rt.publish(&names::SCAN.of("leader")).unwrap();
     let mut clock = rt.publish(&names::CLOCK.name()).unwrap();
     assert!(
-        wait_until(|| cmd.port_counts().0 == 1),
+        wait_until(TIMEOUT, || cmd.port_counts().0 == 1),
         "no command publisher"
     );
 
@@ -397,23 +363,17 @@ fn in_real_time_a_silent_trigger_stops_the_robot() {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
-        let rt = Runtime::start(RuntimeConfig {
-            name: "f1/controller".to_owned(),
-            domain: node_domain,
-            mode: Mode::Realtime,
-            realtime: RealtimeSettings::default(),
-        })
-        .unwrap();
+        let rt = runtime(&node_domain, "f1/controller", Mode::Realtime);
         tx.send(rt.shutdown_handle()).unwrap();
         run(&rt, &flexible_params(), &placement).unwrap()
     });
     let shutdown = rx.recv().unwrap();
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let status = rt.subscribe(&names::CONTROL_STATUS.of("f1")).unwrap();
     let cmd = rt.subscribe(&names::CMD.of("f1")).unwrap();
     let started = interfaces::runtime::monotonic_ns();
     let mut stops = Vec::new();
-    assert!(wait_until(|| {
+    assert!(wait_until(TIMEOUT, || {
         status.for_each(|m| stops.push(*m)).unwrap();
         stops.len() >= 2
     }));
@@ -434,7 +394,7 @@ fn in_real_time_a_silent_trigger_stops_the_robot() {
     shutdown.request();
     node.join().unwrap();
     let mut last = None;
-    assert!(wait_until(|| {
+    assert!(wait_until(TIMEOUT, || {
         status.for_each(|m| last = Some(*m)).unwrap();
         last.is_some_and(|m: ControlStatus| m.stop_reason() == Some(StopReason::Shutdown))
     }));
@@ -443,7 +403,7 @@ fn in_real_time_a_silent_trigger_stops_the_robot() {
 #[test]
 fn a_path_strategy_without_waypoints_does_not_start() {
     let domain = unique_domain("ctl-bad");
-    let rt = runtime(&domain.0, "leader/controller");
+    let rt = lockstep_runtime(&domain.0, "leader/controller");
     let placement = Placement {
         robot: robot("leader"),
         leader: None,

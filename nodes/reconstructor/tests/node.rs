@@ -7,17 +7,14 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use interfaces::geometry::{Pose2, angle_diff};
 use interfaces::msg::{BaseState, Header, LeaderTrack, RelativePoseEstimate};
-use interfaces::robot_model::{
-    BodyVelocity, DiffDrive, VelocityLimits, WheelSpeeds, diff_drive_step,
-};
-use interfaces::runtime::{
-    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
-};
+use interfaces::robot_model::{BodyVelocity, DiffDrive, WheelSpeeds, diff_drive_step};
+use interfaces::runtime::Placement;
+use interfaces::testing::{lockstep_runtime, robot, unique_domain, wait_until};
 use interfaces::topic::names;
 use reconstructor::Params;
 
@@ -51,49 +48,8 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
 
-// --- harness -------------------------------------------------------------------------
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-fn runtime(domain: &Domain, name: &str) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Lockstep,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
-fn robot(name: &str, track_m: f64) -> RobotInfo {
-    RobotInfo {
-        name: name.to_owned(),
-        drive: DiffDrive::new(track_m).unwrap(),
-        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
-        radius_m: 0.35,
-    }
-}
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
-
-fn wait_until(mut f: impl FnMut() -> bool) -> bool {
-    let end = Instant::now() + TIMEOUT;
-    while Instant::now() < end {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    false
-}
 
 #[test]
 fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
@@ -111,18 +67,18 @@ fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "f1/reconstructor");
+        let rt = lockstep_runtime(&node_domain, "f1/reconstructor");
         tx.send(rt.shutdown_handle()).unwrap();
         COUNT.with(|c| c.set(true));
         reconstructor::node::run(&rt, &params, &placement).unwrap()
     });
     let shutdown = rx.recv().unwrap();
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let mut base = rt.publish(&names::BASE.of("f1")).unwrap();
     let mut estimate = rt.publish(&names::LEADER_ESTIMATE.of("f1")).unwrap();
     let tracks = rt.subscribe(&names::LEADER_TRACK.of("f1")).unwrap();
     assert!(
-        wait_until(|| tracks.port_counts().0 == 1),
+        wait_until(TIMEOUT, || tracks.port_counts().0 == 1),
         "the node never opened its output"
     );
 
@@ -176,7 +132,7 @@ fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
         estimate.publish(&e).unwrap();
         let mut got: Option<Box<LeaderTrack>> = None;
         assert!(
-            wait_until(|| {
+            wait_until(TIMEOUT, || {
                 tracks
                     .for_each(|m| {
                         assert!(got.is_none(), "two tracks for one estimate");

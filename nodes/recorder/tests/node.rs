@@ -8,8 +8,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU32, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use interfaces::geometry::Pose2;
 use interfaces::msg::{
@@ -17,47 +16,16 @@ use interfaces::msg::{
     Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, WheelSpeeds};
-use interfaces::runtime::{Domain, LoopExit, Mode, RealtimeSettings, Runtime, RuntimeConfig};
+use interfaces::runtime::{LoopExit, Mode};
+use interfaces::testing::{runtime, unique_domain, wait_until};
 use interfaces::topic::names;
 use recorder::{RAW_ENCODING, RecorderParams, RecordingSetup, RobotFrames, TopicList};
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-fn runtime(domain: &Domain, name: &str, mode: Mode) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
 
 const TIMEOUT: Duration = Duration::from_secs(20);
 const TS_NS: u64 = 33_333_333;
 /// The driver's window: it publishes tick k only once progress ≥ k − WINDOW
 /// (must exceed the recorder's commit lag of 2).
 const WINDOW: u64 = 3;
-
-fn wait_until(mut f: impl FnMut() -> bool) -> bool {
-    let end = Instant::now() + TIMEOUT;
-    while Instant::now() < end {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_micros(200));
-    }
-    false
-}
 
 fn setup() -> RecordingSetup {
     RecordingSetup {
@@ -100,7 +68,7 @@ fn run_stack(tag: &str, mode: Mode, ticks: u64, jitter: bool) -> Vec<u8> {
     let progress = rt.subscribe(&names::RECORDER_PROGRESS.name()).unwrap();
     // The recorder opens its progress port after all its subscriptions.
     assert!(
-        wait_until(|| progress.port_counts().0 == 1),
+        wait_until(TIMEOUT, || progress.port_counts().0 == 1),
         "the recorder never came up"
     );
     let mut scan_port = rt.publish(&names::SCAN.of("f1")).unwrap();
@@ -116,7 +84,7 @@ fn run_stack(tag: &str, mode: Mode, ticks: u64, jitter: bool) -> Vec<u8> {
     for k in 0..ticks {
         let t = k * TS_NS;
         if mode == Mode::Lockstep && k >= WINDOW {
-            let ok = wait_until(|| {
+            let ok = wait_until(TIMEOUT, || {
                 progress.for_each(|p| done = Some(p.step)).unwrap();
                 done.is_some_and(|d| d + WINDOW >= k)
             });
@@ -197,7 +165,7 @@ fn run_stack(tag: &str, mode: Mode, ticks: u64, jitter: bool) -> Vec<u8> {
     }
     if mode == Mode::Lockstep {
         // Everything but the last commit-lag ticks is written before the stop.
-        assert!(wait_until(|| {
+        assert!(wait_until(TIMEOUT, || {
             progress.for_each(|p| done = Some(p.step)).unwrap();
             done == Some(ticks - 3)
         }));

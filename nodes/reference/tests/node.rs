@@ -7,15 +7,14 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, LeaderTrack, Reference};
-use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits};
-use interfaces::runtime::{
-    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
-};
+use interfaces::robot_model::{BodyVelocity, DiffDrive};
+use interfaces::runtime::{Domain, Placement};
+use interfaces::testing::{lockstep_runtime, robot, unique_domain, wait_until};
 use interfaces::topic::names;
 use reference::{CurvatureFit, Params, Slot};
 
@@ -49,49 +48,8 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static ALLOCATOR: Counting = Counting;
 
-// --- harness -------------------------------------------------------------------------
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-fn runtime(domain: &Domain, name: &str) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Lockstep,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
-fn robot(name: &str, track_m: f64) -> RobotInfo {
-    RobotInfo {
-        name: name.to_owned(),
-        drive: DiffDrive::new(track_m).unwrap(),
-        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
-        radius_m: 0.35,
-    }
-}
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
-
-fn wait_until(mut f: impl FnMut() -> bool) -> bool {
-    let end = Instant::now() + TIMEOUT;
-    while Instant::now() < end {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    false
-}
 
 /// The reference node of `placement` on a thread of its own (its allocations
 /// counted in `COUNTED` if `count`), and its shutdown handle.
@@ -107,7 +65,7 @@ fn spawn_node(
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.clone();
     let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "f1/reference");
+        let rt = lockstep_runtime(&node_domain, "f1/reference");
         tx.send(rt.shutdown_handle()).unwrap();
         COUNT.with(|c| c.set(count));
         reference::node::run(&rt, &params, &placement).unwrap()
@@ -152,12 +110,12 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         min_samples: 5,
     };
     let (node, shutdown) = spawn_node(&domain.0, params, placement, true);
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
     let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
     assert!(
-        wait_until(|| refs.port_counts().0 == 1),
+        wait_until(TIMEOUT, || refs.port_counts().0 == 1),
         "the node never opened its output"
     );
 
@@ -205,7 +163,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         tracks.publish(&track).unwrap();
         let mut got: Option<Reference> = None;
         assert!(
-            wait_until(|| {
+            wait_until(TIMEOUT, || {
                 refs.for_each(|m| {
                     assert!(got.is_none(), "two references for one track");
                     got = Some(*m);
@@ -278,11 +236,11 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
     };
     let params: Params = toml::from_str("slot_along_m = 1.0\nslot_left_m = 0.0").unwrap();
     let (node, shutdown) = spawn_node(&domain.0, params, placement, false);
-    let rt = runtime(&domain.0, "driver");
+    let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
     let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
-    assert!(wait_until(|| refs.port_counts().0 == 1));
+    assert!(wait_until(TIMEOUT, || refs.port_counts().0 == 1));
     let wheels = drive.wheels_from_body(BodyVelocity {
         v_mps: 0.3,
         omega_radps: 0.0,
@@ -303,7 +261,7 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
         tracks.publish(&track).unwrap();
         let mut got = None;
         assert!(
-            wait_until(|| {
+            wait_until(TIMEOUT, || {
                 refs.for_each(|m| got = Some(*m)).unwrap();
                 got.is_some()
             }),
@@ -327,7 +285,7 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
 #[test]
 fn without_a_leader_the_node_refuses_to_start() {
     let domain = unique_domain("ref-noleader");
-    let rt = runtime(&domain.0, "f1/reference");
+    let rt = lockstep_runtime(&domain.0, "f1/reference");
     let placement = Placement {
         robot: robot("f1", 0.38),
         leader: None,
