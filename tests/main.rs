@@ -2,7 +2,7 @@
 //! real iceoryx2 shared memory. One harness binary (ripgrep's layout); every test
 //! runs in an iceoryx2 domain of its own, so they run in parallel safely.
 //!
-//! The allocator below counts heap allocations of the threads that ask for it,
+//! The runtime's counting allocator counts heap allocations of the threads that ask for it,
 //! so a test can assert that a node's steady-state loop allocates nothing.
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
@@ -26,4 +26,5 @@ mod virtual_structure;
 mod zed;
 
 #[global_allocator]
-static ALLOCATOR: support::alloc::CountingAllocator = support::alloc::CountingAllocator;
+static ALLOCATOR: interfaces::runtime::alloc::CountingAllocator =
+    interfaces::runtime::alloc::CountingAllocator;

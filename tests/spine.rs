@@ -6,6 +6,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use demo::{RelayParams, Stamp};
+use interfaces::runtime::alloc::count_this_thread;
 use interfaces::runtime::{Domain, Runtime};
 use interfaces::topic::TopicName;
 
@@ -335,8 +336,8 @@ fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
     let relay_domain: Domain = (*domain).clone();
     let relay = std::thread::spawn(move || {
         let rt = support::test_runtime(&relay_domain, "relay");
-        tx.send(rt.shutdown_handle()).unwrap();
-        crate::support::alloc::count_this_thread();
+        tx.send((rt.shutdown_handle(), count_this_thread()))
+            .unwrap();
         let params = RelayParams {
             input: "alloc/in".into(),
             output: "alloc/out".into(),
@@ -344,7 +345,7 @@ fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
         };
         demo::node::run_relay(&rt, &params).unwrap()
     });
-    let shutdown = rx.recv().unwrap();
+    let (shutdown, counted) = rx.recv().unwrap();
     let rt = support::test_runtime(&domain, "driver");
     let mut input = rt.publish(&TopicName::<Stamp>::new("alloc/in")).unwrap();
     let output = rt.subscribe(&TopicName::<Stamp>::new("alloc/out")).unwrap();
@@ -370,11 +371,11 @@ fn the_relay_loop_allocates_nothing_but_iceoryx2s_one_rc_per_sent_sample() {
     for seq in 0..200 {
         cycle(seq);
     }
-    let before = crate::support::alloc::counted();
+    let before = counted.allocations();
     for seq in 200..2200 {
         cycle(seq);
     }
-    let after = crate::support::alloc::counted();
+    let after = counted.allocations();
     shutdown.request();
     relay.join().unwrap();
     let published = 2000;

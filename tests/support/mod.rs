@@ -1,7 +1,6 @@
 //! Shared test machinery: launching stacks, unique domains, waiting on
 //! conditions with deadlines (never sleeping for a fixed time).
 
-pub mod alloc;
 pub mod machine;
 
 use std::io::{BufRead, BufReader};

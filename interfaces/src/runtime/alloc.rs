@@ -2,12 +2,19 @@
 //!
 //! docs/architecture.md §4 promises that a node's steady-state loop does not touch the heap.
 //! [`CountingAllocator`] is the process's global allocator in the `echelon`
-//! binary (one relaxed atomic add per allocation, nothing else); the wait loop
-//! reads the count at every cycle, and when the environment asks for it
-//! ([`REPORT_DIR_ENV`]) each process writes what it counted after a warm-up to
-//! a file there when its loop ends. `echelon bench latency` reads them.
+//! binary and in the tests (per allocation: one relaxed atomic add, and a
+//! second one in a thread that asked to be counted); it keeps two counts:
+//!
+//! - per process ([`allocations`]): the wait loop reads it at every cycle, and
+//!   when the environment asks for it ([`REPORT_DIR_ENV`]) each process writes
+//!   what it counted after a warm-up to a file there when its loop ends.
+//!   `echelon bench latency` reads them.
+//! - per thread ([`count_this_thread`]): a test counts the thread that runs a
+//!   node (or a step) and nothing else, so tests running in parallel in one
+//!   binary do not disturb each other's counts.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// A directory: when set, every loop writes `{dir}/{process}.json` (an
@@ -30,8 +37,15 @@ pub(super) fn note_sample_sent() {
     SAMPLES_SENT.fetch_add(1, Ordering::Relaxed);
 }
 
+thread_local! {
+    /// The calling thread's counter, once it asked for one. Const-initialised
+    /// and without a destructor, so the allocator may read it at any time
+    /// (reading it never allocates).
+    static THREAD_COUNTER: Cell<Option<&'static AtomicU64>> = const { Cell::new(None) };
+}
+
 /// The system allocator, counting every allocation and reallocation of the
-/// process (all threads).
+/// process (all threads), and of each thread that asked to be counted.
 pub struct CountingAllocator;
 
 #[inline]
@@ -40,6 +54,36 @@ fn note() {
     if !INSTALLED.load(Ordering::Relaxed) {
         INSTALLED.store(true, Ordering::Relaxed);
     }
+    if let Ok(Some(counter)) = THREAD_COUNTER.try_with(Cell::get) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// The allocations of one thread from the moment it called
+/// [`count_this_thread`]; readable from any thread.
+#[derive(Debug, Clone, Copy)]
+pub struct ThreadCounter(&'static AtomicU64);
+
+impl ThreadCounter {
+    /// Allocations (and reallocations) counted so far.
+    pub fn allocations(&self) -> u64 {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// From now on the calling thread's allocations are counted, in the counter
+/// returned (the same one on every call from this thread). Each counting
+/// thread leaks one 8-byte counter, so that the count outlives the thread.
+pub fn count_this_thread() -> ThreadCounter {
+    let counter = THREAD_COUNTER.with(|c| match c.get() {
+        Some(counter) => counter,
+        None => {
+            let counter: &'static AtomicU64 = Box::leak(Box::new(AtomicU64::new(0)));
+            c.set(Some(counter));
+            counter
+        }
+    });
+    ThreadCounter(counter)
 }
 
 // SAFETY: every call is forwarded unchanged to the system allocator.

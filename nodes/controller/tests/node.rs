@@ -6,9 +6,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use controller::flexible::{TrackingGains, tracking_law};
@@ -19,39 +16,13 @@ use interfaces::msg::{
     RelativePoseEstimate, StopReason, Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits, unicycle_step};
+use interfaces::runtime::alloc::{CountingAllocator, count_this_thread};
 use interfaces::runtime::{Mode, Placement, RobotInfo, Subscription};
 use interfaces::testing::{lockstep_runtime, runtime, unique_domain, wait_until};
 use interfaces::topic::names;
 
-// --- allocation counting, opted in per thread ---------------------------------------
-
-struct Counting;
-static COUNTED: AtomicU64 = AtomicU64::new(0);
-thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
-fn note() {
-    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
-        COUNTED.fetch_add(1, Ordering::SeqCst);
-    }
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 fn p3at() -> VelocityLimits {
     VelocityLimits::new(-1.2, 1.2, 5.235988).unwrap()
@@ -137,11 +108,11 @@ fn the_flexible_controller_answers_every_reference_and_stops_by_contract() {
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
         let rt = lockstep_runtime(&node_domain, "f1/controller");
-        tx.send(rt.shutdown_handle()).unwrap();
-        COUNT.with(|c| c.set(true));
+        tx.send((rt.shutdown_handle(), count_this_thread()))
+            .unwrap();
         run(&rt, &flexible_params(), &placement).unwrap()
     });
-    let shutdown = rx.recv().unwrap();
+    let (shutdown, counted) = rx.recv().unwrap();
 
     let rt = lockstep_runtime(&domain.0, "driver");
     let status = rt.subscribe(&names::CONTROL_STATUS.of("f1")).unwrap();
@@ -214,12 +185,12 @@ fn the_flexible_controller_answers_every_reference_and_stops_by_contract() {
             Reference::new(Header::new(t), pose, 0.4, 0.0, 0.0)
         };
         if k == 20 {
-            before = COUNTED.load(Ordering::SeqCst);
+            before = counted.allocations();
         }
         reference.publish(&r).unwrap();
         let (s, c) = answer(&status, &cmd, t);
         if k == steps - 1 {
-            after = COUNTED.load(Ordering::SeqCst);
+            after = counted.allocations();
         }
         assert_eq!(s.strategy(), Some(Strategy::Flexible));
         let reason = s.stop_reason().unwrap();

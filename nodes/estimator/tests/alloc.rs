@@ -4,52 +4,17 @@
 // Test helpers fail by panicking.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use estimator::node::Estimator;
 use estimator::synthetic::{Motion, TS_NS, Track};
 use estimator::{Measurement, Params, ParticleFilter};
 use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, LeaderDetection, Tick};
 use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits, WheelSpeeds};
+use interfaces::runtime::alloc::{CountingAllocator, count_this_thread};
 use interfaces::runtime::{Placement, RobotInfo};
 
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(Cell::get)
-}
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 #[test]
 fn filter_steps_do_not_allocate() {
@@ -63,7 +28,8 @@ fn filter_steps_do_not_allocate() {
     let mut track = Track::new(1, Motion::Weave);
     // Gaps of 1 s and 6 s: prediction only, then a re-initialisation after the long one.
     track.visible = |t| !(5.0..6.0).contains(&t) && !(10.0..16.0).contains(&t);
-    let before = allocations();
+    let counted = count_this_thread();
+    let before = counted.allocations();
     let mut resampled = 0;
     let mut events = 0;
     for k in 0..600 {
@@ -101,7 +67,7 @@ fn filter_steps_do_not_allocate() {
     };
     f.step(nan, nan, false, None, TS_NS);
     std::hint::black_box(f.estimate());
-    assert_eq!(allocations() - before, 0, "allocations in step");
+    assert_eq!(counted.allocations() - before, 0, "allocations in step");
     assert!(resampled > 100 && events == 2, "{resampled} {events}");
 }
 
@@ -138,7 +104,8 @@ fn node_ticks_do_not_allocate() {
             BodyVelocity::default(),
         )
     };
-    let before = allocations();
+    let counted = count_this_thread();
+    let before = counted.allocations();
     for k in 0..300u64 {
         let t = k * TS_NS;
         e.push_own_base(base(t));
@@ -161,5 +128,5 @@ fn node_ticks_do_not_allocate() {
         let out = e.on_tick(&tick);
         std::hint::black_box(out.to_message(Header::new(t)));
     }
-    assert_eq!(allocations() - before, 0, "allocations per tick");
+    assert_eq!(counted.allocations() - before, 0, "allocations per tick");
 }

@@ -5,48 +5,19 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use interfaces::geometry::{Pose2, angle_diff};
 use interfaces::msg::{BaseState, Header, LeaderTrack, RelativePoseEstimate};
 use interfaces::robot_model::{BodyVelocity, DiffDrive, WheelSpeeds, diff_drive_step};
 use interfaces::runtime::Placement;
+use interfaces::runtime::alloc::{CountingAllocator, count_this_thread};
 use interfaces::testing::{lockstep_runtime, robot, unique_domain, wait_until};
 use interfaces::topic::names;
 use reconstructor::Params;
 
-// --- allocation counting, opted in per thread ---------------------------------------
-
-struct Counting;
-static COUNTED: AtomicU64 = AtomicU64::new(0);
-thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
-fn note() {
-    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
-        COUNTED.fetch_add(1, Ordering::SeqCst);
-    }
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
@@ -68,11 +39,11 @@ fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
     let node_domain = domain.0.clone();
     let node = std::thread::spawn(move || {
         let rt = lockstep_runtime(&node_domain, "f1/reconstructor");
-        tx.send(rt.shutdown_handle()).unwrap();
-        COUNT.with(|c| c.set(true));
+        tx.send((rt.shutdown_handle(), count_this_thread()))
+            .unwrap();
         reconstructor::node::run(&rt, &params, &placement).unwrap()
     });
-    let shutdown = rx.recv().unwrap();
+    let (shutdown, counted) = rx.recv().unwrap();
     let rt = lockstep_runtime(&domain.0, "driver");
     let mut base = rt.publish(&names::BASE.of("f1")).unwrap();
     let mut estimate = rt.publish(&names::LEADER_ESTIMATE.of("f1")).unwrap();
@@ -127,7 +98,7 @@ fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
         // A detection-less, uninitialised stretch: re-expressed, not appended.
         e.set_valid(!(300..320).contains(&k));
         if k == 100 {
-            before = COUNTED.load(Ordering::SeqCst);
+            before = counted.allocations();
         }
         estimate.publish(&e).unwrap();
         let mut got: Option<Box<LeaderTrack>> = None;
@@ -144,7 +115,7 @@ fn the_node_publishes_the_true_track_once_per_estimate_without_allocating() {
             "no track for step {k}"
         );
         if k == steps as u64 - 1 {
-            after = COUNTED.load(Ordering::SeqCst);
+            after = counted.allocations();
         }
         let track = got.unwrap();
         received += 1;

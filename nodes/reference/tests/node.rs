@@ -5,72 +5,44 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, LeaderTrack, Reference};
 use interfaces::robot_model::{BodyVelocity, DiffDrive};
+use interfaces::runtime::alloc::{CountingAllocator, ThreadCounter, count_this_thread};
 use interfaces::runtime::{Domain, Placement};
 use interfaces::testing::{lockstep_runtime, robot, unique_domain, wait_until};
 use interfaces::topic::names;
 use reference::{CurvatureFit, Params, Slot};
 
-// --- allocation counting, opted in per thread ---------------------------------------
-
-struct Counting;
-static COUNTED: AtomicU64 = AtomicU64::new(0);
-thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
-fn note() {
-    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
-        COUNTED.fetch_add(1, Ordering::SeqCst);
-    }
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
 
-/// The reference node of `placement` on a thread of its own (its allocations
-/// counted in `COUNTED` if `count`), and its shutdown handle.
+/// The reference node of `placement` on a thread of its own, its shutdown
+/// handle and the count of that thread's allocations.
 fn spawn_node(
     domain: &Domain,
     params: Params,
     placement: Placement,
-    count: bool,
 ) -> (
     std::thread::JoinHandle<interfaces::runtime::LoopExit>,
     interfaces::runtime::ShutdownHandle,
+    ThreadCounter,
 ) {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.clone();
     let node = std::thread::spawn(move || {
         let rt = lockstep_runtime(&node_domain, "f1/reference");
-        tx.send(rt.shutdown_handle()).unwrap();
-        COUNT.with(|c| c.set(count));
+        tx.send((rt.shutdown_handle(), count_this_thread()))
+            .unwrap();
         reference::node::run(&rt, &params, &placement).unwrap()
     });
-    (node, rx.recv().unwrap())
+    let (shutdown, counted) = rx.recv().unwrap();
+    (node, shutdown, counted)
 }
 
 /// A `{leader}/base` sample of these wheel speeds at `stamp_ns`.
@@ -109,7 +81,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         half_width_m: 0.15,
         min_samples: 5,
     };
-    let (node, shutdown) = spawn_node(&domain.0, params, placement, true);
+    let (node, shutdown, counted) = spawn_node(&domain.0, params, placement);
     let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
@@ -158,7 +130,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
                 .unwrap();
         }
         if k == 100 {
-            before = COUNTED.load(Ordering::SeqCst);
+            before = counted.allocations();
         }
         tracks.publish(&track).unwrap();
         let mut got: Option<Reference> = None;
@@ -174,7 +146,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
             "no reference for step {k}"
         );
         if k == steps - 1 {
-            after = COUNTED.load(Ordering::SeqCst);
+            after = counted.allocations();
         }
         let got = got.unwrap();
         assert_eq!(got.header.stamp_ns, t, "stamped like the track");
@@ -235,7 +207,7 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
         seed: 7,
     };
     let params: Params = toml::from_str("slot_along_m = 1.0\nslot_left_m = 0.0").unwrap();
-    let (node, shutdown) = spawn_node(&domain.0, params, placement, false);
+    let (node, shutdown, _) = spawn_node(&domain.0, params, placement);
     let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
