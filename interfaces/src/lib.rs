@@ -9,11 +9,14 @@
 //!   exact discretisation of Lemma 5.3;
 //! - [`runtime`]: joining a domain, ports, the wait loop, the clock, readiness,
 //!   real-time settings, logging;
+//! - [`device`]: what the device drivers share: where a device is ([`device::DeviceLink`]:
+//!   `device`, `tcp`, `baud`) and, for their emulators, a pseudo-terminal;
 //! - [`seed`]: one seeded random stream per consumer; [`user_file`]: reading a file
 //!   a user named, bounded and checked.
 //!
 //! A library, so it has no ports of its own; it defines everyone else's.
 
+pub mod device;
 pub mod geometry;
 pub mod msg;
 pub mod robot_model;

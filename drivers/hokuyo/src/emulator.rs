@@ -18,13 +18,14 @@
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::fd::{AsRawFd, RawFd};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use interfaces::device::pty::{LinkDir, Pty};
 use interfaces::runtime::monotonic_ns;
 
 use crate::codec::{self, Command, ScanRequest, Status, TimeAdjust};
@@ -153,7 +154,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 }
 
 enum Kind {
-    Pty { link: PathBuf, dir: PathBuf },
+    Pty { link: PathBuf, _dir: LinkDir },
     Tcp { address: SocketAddr },
 }
 
@@ -167,13 +168,7 @@ pub struct Emulator {
 impl Emulator {
     /// An emulator on a pseudo-terminal, reached through [`Emulator::path`].
     pub fn pty(config: EmulatorConfig, source: RangeSource) -> std::io::Result<Emulator> {
-        static NEXT: AtomicU32 = AtomicU32::new(0);
-        let dir = std::env::temp_dir().join(format!(
-            "hokuyo-emulator-{}-{}",
-            std::process::id(),
-            NEXT.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::create_dir_all(&dir)?;
+        let dir = LinkDir::new("hokuyo-emulator")?;
         let link = dir.join("ttyACM");
         let pty = Pty::open(&link)?;
         let shared = Arc::new(Shared {
@@ -188,7 +183,7 @@ impl Emulator {
             .spawn(move || sensor.run(Wire::Pty(Some(pty), thread_link)))?;
         Ok(Emulator {
             shared,
-            kind: Kind::Pty { link, dir },
+            kind: Kind::Pty { link, _dir: dir },
             thread: Some(thread),
         })
     }
@@ -269,94 +264,13 @@ impl Drop for Emulator {
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
-        if let Kind::Pty { dir, .. } = &self.kind {
-            let _ = std::fs::remove_dir_all(dir);
-        }
+        // The link's directory goes with `kind`, after the thread.
     }
 }
 
 // -----------------------------------------------------------------------------
 // The wire: a pseudo-terminal master, or a TCP connection
 // -----------------------------------------------------------------------------
-
-struct Pty {
-    master: std::fs::File,
-    /// Held open so the terminal exists (and keeps its settings) while no
-    /// driver has it open.
-    _slave: OwnedFd,
-}
-
-impl Pty {
-    /// A new raw-mode pseudo-terminal, with `link` pointing at its slave.
-    fn open(link: &Path) -> std::io::Result<Pty> {
-        let mut master: libc::c_int = -1;
-        let mut slave: libc::c_int = -1;
-        // SAFETY: openpty writes two fds into the valid out-pointers; the
-        // name, termios and winsize pointers may be null.
-        let rc = unsafe {
-            libc::openpty(
-                &mut master,
-                &mut slave,
-                std::ptr::null_mut(),
-                std::ptr::null(),
-                std::ptr::null(),
-            )
-        };
-        if rc != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        // SAFETY: both fds were just returned by openpty and are owned here.
-        let (master, slave) =
-            unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-        set_raw(slave.as_raw_fd())?;
-        set_nonblocking(master.as_raw_fd())?;
-        let name = slave_name(slave.as_raw_fd())?;
-        let _ = std::fs::remove_file(link);
-        std::os::unix::fs::symlink(&name, link)?;
-        Ok(Pty {
-            master: std::fs::File::from(master),
-            _slave: slave,
-        })
-    }
-}
-
-fn set_raw(fd: RawFd) -> std::io::Result<()> {
-    // SAFETY: a zeroed termios is a valid out-buffer for tcgetattr; fd is open.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        if libc::tcgetattr(fd, &mut t) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        libc::cfmakeraw(&mut t);
-        if libc::tcsetattr(fd, libc::TCSANOW, &t) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
-}
-
-fn set_nonblocking(fd: RawFd) -> std::io::Result<()> {
-    // SAFETY: fcntl on an open fd with valid flags.
-    unsafe {
-        let flags = libc::fcntl(fd, libc::F_GETFL);
-        if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
-}
-
-fn slave_name(fd: RawFd) -> std::io::Result<PathBuf> {
-    let mut buf = [0 as libc::c_char; 128];
-    // SAFETY: buf is writable for its length; ttyname_r NUL-terminates on success.
-    let rc = unsafe { libc::ttyname_r(fd, buf.as_mut_ptr(), buf.len()) };
-    if rc != 0 {
-        return Err(std::io::Error::from_raw_os_error(rc));
-    }
-    // SAFETY: NUL-terminated by ttyname_r.
-    let name = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) };
-    Ok(PathBuf::from(name.to_string_lossy().into_owned()))
-}
 
 enum Wire {
     /// The terminal (absent while disconnected) and the link to it.
@@ -367,7 +281,7 @@ enum Wire {
 impl Wire {
     fn fd(&self) -> Option<RawFd> {
         match self {
-            Wire::Pty(Some(pty), _) => Some(pty.master.as_raw_fd()),
+            Wire::Pty(Some(pty), _) => Some(pty.as_raw_fd()),
             Wire::Pty(None, _) => None,
             Wire::Tcp(_, Some(stream)) => Some(stream.as_raw_fd()),
             Wire::Tcp(listener, None) => Some(listener.as_raw_fd()),
@@ -381,7 +295,7 @@ impl Wire {
     /// Non-blocking read; `Ok(None)` means the other end closed.
     fn read(&mut self, buf: &mut [u8]) -> std::io::Result<Option<usize>> {
         let result = match self {
-            Wire::Pty(Some(pty), _) => pty.master.read(buf),
+            Wire::Pty(Some(pty), _) => pty.read(buf),
             Wire::Tcp(_, Some(stream)) => stream.read(buf),
             _ => return Ok(Some(0)),
         };
@@ -400,7 +314,7 @@ impl Wire {
     /// Non-blocking write; how much was taken.
     fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
         let result = match self {
-            Wire::Pty(Some(pty), _) => pty.master.write(bytes),
+            Wire::Pty(Some(pty), _) => pty.write(bytes),
             Wire::Tcp(_, Some(stream)) => stream.write(bytes),
             _ => return Ok(bytes.len()),
         };

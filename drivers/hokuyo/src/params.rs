@@ -6,24 +6,25 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use interfaces::device::{DeviceLink, DeviceLinkError, LinkTarget};
+
 use crate::device::DeviceConfig;
 use crate::timesync::SyncConfig;
 use crate::transport::{DEFAULT_TCP_PORT, Endpoint};
+
+/// Where the sensor is, its default baud rate urg_node2's.
+pub type Link = DeviceLink<115_200>;
 
 /// Parameters of the Hokuyo driver. Give exactly one of `device` and `tcp`.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct HokuyoParams {
-    /// Serial device of a USB UTM-30LX, best a stable
-    /// `/dev/serial/by-id/usb-Hokuyo_…` link (docs/protocols.md §4.1 #6).
-    #[serde(default)]
-    pub device: Option<String>,
-    /// `host[:port]` of a UTM-30LX-EW (port 10940 if not given).
-    #[serde(default)]
-    pub tcp: Option<String>,
-    /// Serial baud rate (USB-CDC ignores it; urg_node2's default).
-    #[serde(default = "default_baud")]
-    pub baud: u32,
+    /// The sensor: `device`, the serial device of a USB UTM-30LX, best a
+    /// stable `/dev/serial/by-id/usb-Hokuyo_…` link (docs/protocols.md §4.1
+    /// #6); or `tcp`, `host[:port]` of a UTM-30LX-EW (port 10940 if not
+    /// given); and `baud` (USB-CDC ignores it; 115200, urg_node2's default).
+    #[serde(flatten)]
+    pub link: Link,
     /// Beam window in the laser frame, degrees; default the sensor's whole
     /// range from PP. The launcher fills them from the URDF's laser.
     #[serde(default)]
@@ -69,9 +70,6 @@ pub struct HokuyoParams {
     pub latency_ms: f64,
 }
 
-fn default_baud() -> u32 {
-    115_200
-}
 fn default_cluster() -> u8 {
     1
 }
@@ -112,8 +110,8 @@ fn default_warp_ms() -> u64 {
 /// A parameter that cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
-    #[error("give exactly one of `device` (serial) and `tcp` (address)")]
-    Endpoint,
+    #[error(transparent)]
+    Link(#[from] DeviceLinkError),
     #[error("{what} must be in {range}, got {value}")]
     Range {
         what: &'static str,
@@ -125,19 +123,17 @@ pub enum ParamsError {
 impl HokuyoParams {
     /// Parameters for a serial device with every default.
     pub fn serial(path: &str) -> Self {
-        Self::from_endpoint(Some(path.to_owned()), None)
+        Self::from_link(Link::serial(path))
     }
 
     /// Parameters for a TCP sensor with every default.
     pub fn tcp(address: &str) -> Self {
-        Self::from_endpoint(None, Some(address.to_owned()))
+        Self::from_link(Link::tcp(address))
     }
 
-    fn from_endpoint(device: Option<String>, tcp: Option<String>) -> Self {
+    fn from_link(link: Link) -> Self {
         HokuyoParams {
-            device,
-            tcp,
-            baud: default_baud(),
+            link,
             angle_min_deg: None,
             angle_max_deg: None,
             cluster: default_cluster(),
@@ -157,12 +153,7 @@ impl HokuyoParams {
     }
 
     pub fn validate(&self) -> Result<(), ParamsError> {
-        if self.device.is_some() == self.tcp.is_some()
-            || self.device.as_deref().is_some_and(str::is_empty)
-            || self.tcp.as_deref().is_some_and(str::is_empty)
-        {
-            return Err(ParamsError::Endpoint);
-        }
+        self.link.validate()?;
         let range = |what, value: f64, ok: bool, range| {
             if ok {
                 Ok(())
@@ -170,7 +161,6 @@ impl HokuyoParams {
                 Err(ParamsError::Range { what, value, range })
             }
         };
-        range("baud", f64::from(self.baud), self.baud > 0, "> 0")?;
         range(
             "cluster",
             f64::from(self.cluster),
@@ -228,29 +218,13 @@ impl HokuyoParams {
 
     /// Where to connect.
     pub fn endpoint(&self) -> Result<Endpoint, ParamsError> {
-        match (&self.device, &self.tcp) {
-            (Some(path), None) => Ok(Endpoint::Serial {
-                path: path.clone(),
-                baud: self.baud,
-            }),
-            (None, Some(address)) => {
-                // An address without a port gets the -EW's (a bare IPv6
-                // address must be bracketed: `[::1]`).
-                let has_port = address.rsplit_once(':').is_some_and(|(host, port)| {
-                    !host.ends_with(':') && port.parse::<u16>().is_ok() && !address.ends_with(']')
-                });
-                let address = if has_port {
-                    address.clone()
-                } else {
-                    format!("{address}:{DEFAULT_TCP_PORT}")
-                };
-                Ok(Endpoint::Tcp {
-                    address,
-                    connect_timeout: Duration::from_millis(self.connect_timeout_ms),
-                })
-            }
-            _ => Err(ParamsError::Endpoint),
-        }
+        Ok(match self.link.target(DEFAULT_TCP_PORT)? {
+            LinkTarget::Serial { path, baud } => Endpoint::Serial { path, baud },
+            LinkTarget::Tcp { address } => Endpoint::Tcp {
+                address,
+                connect_timeout: Duration::from_millis(self.connect_timeout_ms),
+            },
+        })
     }
 
     /// The device state machine's configuration.
@@ -292,16 +266,22 @@ mod tests {
     fn defaults_are_valid_and_unknown_keys_refused() {
         let p: HokuyoParams = toml::from_str("device = '/dev/ttyACM0'").unwrap();
         assert!(p.validate().is_ok());
-        assert_eq!(p.baud, 115_200);
+        assert_eq!(p.link.baud, 115_200);
         assert!(toml::from_str::<HokuyoParams>("device = 'x'\nbaudrate = 9600").is_err());
     }
 
     #[test]
     fn exactly_one_endpoint_and_ranges_are_checked() {
         let p: HokuyoParams = toml::from_str("").unwrap();
-        assert_eq!(p.validate(), Err(ParamsError::Endpoint));
+        assert_eq!(
+            p.validate(),
+            Err(ParamsError::Link(DeviceLinkError::Endpoint))
+        );
         let p: HokuyoParams = toml::from_str("device = 'a'\ntcp = 'b'").unwrap();
-        assert_eq!(p.validate(), Err(ParamsError::Endpoint));
+        assert_eq!(
+            p.validate(),
+            Err(ParamsError::Link(DeviceLinkError::Endpoint))
+        );
         let p: HokuyoParams = toml::from_str("device = 'a'\ncluster = 0").unwrap();
         assert!(p.validate().unwrap_err().to_string().contains("cluster"));
         let p: HokuyoParams =

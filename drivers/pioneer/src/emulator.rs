@@ -12,15 +12,15 @@
 //! This is the only mock: it sits at the device edge (RULES), and the driver
 //! talks to it through the same serial and TCP code it uses on a robot.
 
-use std::ffi::CStr;
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpListener, TcpStream};
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use interfaces::device::pty::{LinkDir, Pty};
 
 use crate::codec::{
     Arg, Frame, Framer, Name, Packet, RobotConfig, RobotIdentity, Sip, SipTail, cmd,
@@ -416,12 +416,13 @@ impl Firmware {
 /// The byte channel to the driver.
 enum Port {
     Pty {
-        master: OwnedFd,
-        _slave: OwnedFd,
+        pty: Pty,
         link: PathBuf,
     },
     /// The pty is gone; `link` dangles until the device returns.
-    PtyAbsent { link: PathBuf },
+    PtyAbsent {
+        link: PathBuf,
+    },
     Tcp {
         listener: TcpListener,
         client: Option<TcpStream>,
@@ -433,12 +434,8 @@ enum Port {
 impl Port {
     fn read(&mut self, buf: &mut [u8]) -> usize {
         match self {
-            Port::Pty { master, .. } => {
-                // SAFETY: a valid, open descriptor and a buffer of buf.len() bytes.
-                let n =
-                    unsafe { libc::read(master.as_raw_fd(), buf.as_mut_ptr().cast(), buf.len()) };
-                n.max(0) as usize
-            }
+            // Nothing yet, or no driver on the other end (EIO): nothing read.
+            Port::Pty { pty, .. } => pty.read(buf).unwrap_or(0),
             Port::PtyAbsent { .. } => 0,
             Port::Tcp {
                 listener,
@@ -475,23 +472,16 @@ impl Port {
 
     fn write(&mut self, bytes: &[u8]) {
         match self {
-            Port::Pty { master, .. } => {
+            Port::Pty { pty, .. } => {
                 let mut at = 0;
                 let mut tries = 0;
                 while at < bytes.len() && tries < 100 {
-                    // SAFETY: valid descriptor, in-bounds slice.
-                    let n = unsafe {
-                        libc::write(
-                            master.as_raw_fd(),
-                            bytes[at..].as_ptr().cast(),
-                            bytes.len() - at,
-                        )
-                    };
-                    if n > 0 {
-                        at += n as usize;
-                    } else {
-                        tries += 1;
-                        std::thread::sleep(Duration::from_micros(200));
+                    match pty.write(&bytes[at..]) {
+                        Ok(n) if n > 0 => at += n,
+                        _ => {
+                            tries += 1;
+                            std::thread::sleep(Duration::from_micros(200));
+                        }
                     }
                 }
             }
@@ -510,83 +500,29 @@ impl Port {
     }
 }
 
-/// Opens a pseudo-terminal in raw mode; returns (master, slave, slave path).
-fn open_pty() -> std::io::Result<(OwnedFd, OwnedFd, PathBuf)> {
-    let mut master = 0;
-    let mut slave = 0;
-    // SAFETY: openpty writes two descriptors; null name/termios/winsize are allowed.
-    let rc = unsafe {
-        libc::openpty(
-            &mut master,
-            &mut slave,
-            std::ptr::null_mut(),
-            std::ptr::null(),
-            std::ptr::null(),
-        )
-    };
-    if rc != 0 {
-        return Err(std::io::Error::last_os_error());
-    }
-    // SAFETY: both descriptors were just returned by openpty and are ours.
-    let (master, slave) = unsafe { (OwnedFd::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-    // SAFETY: termios is plain data; the calls get valid descriptors and pointers.
-    unsafe {
-        let mut t: libc::termios = std::mem::zeroed();
-        if libc::tcgetattr(slave.as_raw_fd(), &mut t) == 0 {
-            libc::cfmakeraw(&mut t);
-            libc::tcsetattr(slave.as_raw_fd(), libc::TCSANOW, &t);
-        }
-        let flags = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-        libc::fcntl(master.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK);
-    }
-    let mut name = [0 as libc::c_char; 128];
-    // SAFETY: the buffer is 128 bytes and ptsname_r NUL-terminates within it.
-    let rc = unsafe { libc::ptsname_r(master.as_raw_fd(), name.as_mut_ptr(), name.len()) };
-    if rc != 0 {
-        return Err(std::io::Error::from_raw_os_error(rc));
-    }
-    // SAFETY: NUL-terminated by ptsname_r.
-    let path = unsafe { CStr::from_ptr(name.as_ptr()) }
-        .to_string_lossy()
-        .into_owned();
-    Ok((master, slave, PathBuf::from(path)))
-}
-
-/// Points `link` at `target`, atomically (as udev's /dev/serial/by-id links).
-fn point_link(link: &Path, target: &Path) -> std::io::Result<()> {
-    let tmp = link.with_extension("new");
-    let _ = std::fs::remove_file(&tmp);
-    std::os::unix::fs::symlink(target, &tmp)?;
-    std::fs::rename(&tmp, link)
-}
-
 /// A running emulated robot; stopped when dropped.
 pub struct Emulator {
     shared: Arc<Mutex<Firmware>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     address: String,
+    /// The pty's link lives here; removed after the thread has stopped.
+    _dir: Option<LinkDir>,
 }
 
 impl Emulator {
     /// A robot on a pseudo-terminal. The driver opens [`Emulator::address`], a
     /// stable symlink to the current pty (re-pointed when the device returns).
     pub fn pty(config: EmulatorConfig) -> std::io::Result<Emulator> {
-        static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-        let dir = std::env::temp_dir().join(format!("pioneer-emu-{}", std::process::id()));
-        std::fs::create_dir_all(&dir)?;
-        let link = dir.join(format!("tty{}", NEXT.fetch_add(1, Ordering::Relaxed)));
-        let (master, slave, path) = open_pty()?;
-        point_link(&link, &path)?;
+        let dir = LinkDir::new("pioneer-emulator")?;
+        let link = dir.join("tty");
+        let pty = Pty::open(&link)?;
         let address = link.to_string_lossy().into_owned();
         Ok(Self::spawn(
             config,
-            Port::Pty {
-                master,
-                _slave: slave,
-                link,
-            },
+            Port::Pty { pty, link },
             address,
+            Some(dir),
         ))
     }
 
@@ -603,10 +539,16 @@ impl Emulator {
                 refusing: false,
             },
             address,
+            None,
         ))
     }
 
-    fn spawn(config: EmulatorConfig, port: Port, address: String) -> Emulator {
+    fn spawn(
+        config: EmulatorConfig,
+        port: Port,
+        address: String,
+        dir: Option<LinkDir>,
+    ) -> Emulator {
         let now = Instant::now();
         let shared = Arc::new(Mutex::new(Firmware::new(config, now)));
         let stop = Arc::new(AtomicBool::new(false));
@@ -620,6 +562,7 @@ impl Emulator {
             stop,
             thread: Some(thread),
             address,
+            _dir: dir,
         }
     }
 
@@ -797,13 +740,9 @@ fn vanish(port: Port) -> Port {
 /// The device returns: a new pty behind the same link path, or TCP accepting again.
 fn reappear(port: Port) -> Result<Port, Port> {
     match port {
-        Port::PtyAbsent { link } => match open_pty() {
-            Ok((master, slave, path)) if point_link(&link, &path).is_ok() => Ok(Port::Pty {
-                master,
-                _slave: slave,
-                link,
-            }),
-            _ => Err(Port::PtyAbsent { link }),
+        Port::PtyAbsent { link } => match Pty::open(&link) {
+            Ok(pty) => Ok(Port::Pty { pty, link }),
+            Err(_) => Err(Port::PtyAbsent { link }),
         },
         Port::Tcp {
             listener, client, ..

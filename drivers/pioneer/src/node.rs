@@ -15,12 +15,14 @@ use interfaces::runtime::{Flow, LoopError, LoopExit, LoopSpec, Runtime, RuntimeE
 use interfaces::topic::names;
 
 use crate::device::{Device, Measurement};
-use crate::params::PioneerParams;
+use crate::params::{ParamsError, PioneerParams};
 
 #[derive(Debug, thiserror::Error)]
 pub enum PioneerNodeError {
     #[error(transparent)]
     Runtime(#[from] RuntimeError),
+    #[error("invalid parameters: {0}")]
+    Params(#[from] ParamsError),
 }
 
 /// How often the device is polled: SIPs come every 100 ms; 5 ms keeps the
@@ -37,7 +39,7 @@ pub fn run(
 ) -> Result<LoopExit, PioneerNodeError> {
     let cmd = rt.subscribe(&names::CMD.of(robot))?;
     let mut base = rt.publish(&names::BASE.of(robot))?;
-    let config = params.device_config(urdf_limits);
+    let config = params.device_config(urdf_limits)?;
     tracing::info!(
         "driving {robot} through {}; command timeout {} ms",
         config.endpoint,

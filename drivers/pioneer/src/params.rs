@@ -5,23 +5,23 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use interfaces::device::{DeviceLink, DeviceLinkError, LinkTarget};
+
 use crate::device::{DeviceConfig, MotionLimits};
 use crate::transport::{DEFAULT_BAUD, DEFAULT_TCP_PORT, Endpoint};
+
+/// Where the robot is, at ARIA's connect baud rate by default.
+pub type Link = DeviceLink<DEFAULT_BAUD>;
 
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PioneerParams {
-    /// Serial device of the robot (e.g. `/dev/ttyUSB0`). Exactly one of
-    /// `device` and `tcp` is given.
-    #[serde(default)]
-    pub device: Option<String>,
-    /// TCP address (`host:port`, or `host` for port 8101): MobileSim or a
-    /// serial-to-TCP bridge.
-    #[serde(default)]
-    pub tcp: Option<String>,
-    /// Connect baud rate (ARIA connects at 9600, docs/protocols.md §2.1).
-    #[serde(default = "default_baud")]
-    pub baud: u32,
+    /// The robot: exactly one of `device`, its serial device (e.g.
+    /// `/dev/ttyUSB0`), and `tcp`, an address (`host:port`, or `host` for port
+    /// 8101): MobileSim or a serial-to-TCP bridge; and `baud`, the connect baud
+    /// rate (ARIA connects at 9600, docs/protocols.md §2.1).
+    #[serde(flatten)]
+    pub link: Link,
     /// After the handshake, switch to this baud with HOSTBAUD (38400 for a
     /// P3-AT), falling back to `baud` if no packet arrives (docs/protocols.md
     /// §2.1). Serial only; `None`: stay at `baud`.
@@ -67,9 +67,6 @@ pub struct PioneerParams {
     pub rot_decel_radps2: f64,
 }
 
-fn default_baud() -> u32 {
-    DEFAULT_BAUD
-}
 fn default_cmd_timeout_s() -> f64 {
     0.5
 }
@@ -110,9 +107,7 @@ fn default_rot_accel() -> f64 {
 impl Default for PioneerParams {
     fn default() -> Self {
         PioneerParams {
-            device: None,
-            tcp: None,
-            baud: default_baud(),
+            link: Link::default(),
             switch_baud: None,
             cmd_timeout_s: default_cmd_timeout_s(),
             silence_timeout_s: default_silence_timeout_s(),
@@ -134,8 +129,8 @@ impl Default for PioneerParams {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ParamsError {
-    #[error("give exactly one of `device` (serial) and `tcp`")]
-    Endpoint,
+    #[error(transparent)]
+    Link(#[from] DeviceLinkError),
     #[error(
         "{what} = {value} is not a baud rate ARCOS supports (9600, 19200, 38400, 57600, 115200)"
     )]
@@ -154,13 +149,11 @@ pub enum ParamsError {
 
 impl PioneerParams {
     pub fn validate(&self) -> Result<(), ParamsError> {
-        if self.device.is_some() == self.tcp.is_some() {
-            return Err(ParamsError::Endpoint);
-        }
-        if crate::codec::host_baud_index(self.baud).is_none() {
+        self.link.validate()?;
+        if crate::codec::host_baud_index(self.link.baud).is_none() {
             return Err(ParamsError::Baud {
                 what: "baud",
-                value: self.baud,
+                value: self.link.baud,
             });
         }
         if let Some(b) = self.switch_baud {
@@ -170,7 +163,7 @@ impl PioneerParams {
                     value: b,
                 });
             }
-            if self.tcp.is_some() {
+            if self.link.tcp.is_some() {
                 return Err(ParamsError::SwitchOnTcp);
             }
         }
@@ -237,23 +230,12 @@ impl PioneerParams {
         Ok(())
     }
 
-    pub fn endpoint(&self) -> Endpoint {
-        match (&self.device, &self.tcp) {
-            (Some(path), _) => Endpoint::Serial {
-                path: path.clone(),
-                baud: self.baud,
-            },
-            (None, Some(address)) => Endpoint::Tcp {
-                address: if address.contains(':') {
-                    address.clone()
-                } else {
-                    format!("{address}:{DEFAULT_TCP_PORT}")
-                },
-            },
-            (None, None) => Endpoint::Tcp {
-                address: format!("localhost:{DEFAULT_TCP_PORT}"),
-            },
-        }
+    /// Where to connect.
+    pub fn endpoint(&self) -> Result<Endpoint, ParamsError> {
+        Ok(match self.link.target(DEFAULT_TCP_PORT)? {
+            LinkTarget::Serial { path, baud } => Endpoint::Serial { path, baud },
+            LinkTarget::Tcp { address } => Endpoint::Tcp { address },
+        })
     }
 
     /// The device configuration, with the command limits capped by `urdf`
@@ -261,15 +243,15 @@ impl PioneerParams {
     pub fn device_config(
         &self,
         urdf: Option<interfaces::robot_model::VelocityLimits>,
-    ) -> DeviceConfig {
+    ) -> Result<DeviceConfig, ParamsError> {
         let secs = Duration::from_secs_f64;
         let (mut v_max, mut omega_max) = (self.v_max_mps, self.omega_max_radps);
         if let Some(l) = urdf {
             v_max = v_max.min(l.v_max_mps.max(-l.v_min_mps));
             omega_max = omega_max.min(l.omega_max_radps);
         }
-        DeviceConfig {
-            endpoint: self.endpoint(),
+        Ok(DeviceConfig {
+            endpoint: self.endpoint()?,
             switch_baud: self.switch_baud,
             cmd_timeout: secs(self.cmd_timeout_s),
             silence_timeout: secs(self.silence_timeout_s),
@@ -287,7 +269,7 @@ impl PioneerParams {
                 rot_accel_radps2: self.rot_accel_radps2,
                 rot_decel_radps2: self.rot_decel_radps2,
             },
-        }
+        })
     }
 }
 
@@ -306,9 +288,9 @@ mod tests {
     fn defaults_are_the_safe_ones() {
         let p = parse("device = \"/dev/ttyUSB0\"").unwrap();
         assert_eq!(p.cmd_timeout_s, 0.5);
-        assert_eq!(p.baud, 9600);
+        assert_eq!(p.link.baud, 9600);
         assert_eq!(
-            p.endpoint(),
+            p.endpoint().unwrap(),
             Endpoint::Serial {
                 path: "/dev/ttyUSB0".into(),
                 baud: 9600
@@ -316,7 +298,7 @@ mod tests {
         );
         let p = parse("tcp = \"localhost\"").unwrap();
         assert_eq!(
-            p.endpoint(),
+            p.endpoint().unwrap(),
             Endpoint::Tcp {
                 address: "localhost:8101".into()
             }
@@ -342,7 +324,7 @@ mod tests {
     fn urdf_limits_cap_the_commands() {
         let p = parse("device = \"a\"").unwrap();
         let urdf = interfaces::robot_model::VelocityLimits::new(-0.2, 0.4, 1.0).unwrap();
-        let c = p.device_config(Some(urdf));
+        let c = p.device_config(Some(urdf)).unwrap();
         assert_eq!(c.limits.v_max_mps, 0.4);
         assert_eq!(c.limits.omega_max_radps, 1.0);
     }
