@@ -12,7 +12,8 @@
 //! - [`device`]: what the device drivers share: where a device is ([`device::DeviceLink`]:
 //!   `device`, `tcp`, `baud`) and, for their emulators, a pseudo-terminal;
 //! - [`seed`]: one seeded random stream per consumer; [`user_file`]: reading a file
-//!   a user named, bounded and checked.
+//!   a user named, bounded and checked;
+//! - [`world`]: a world's obstacle shapes (the simulator's, the recorder's, the report's).
 //!
 //! A library, so it has no ports of its own; it defines everyone else's.
 
@@ -26,6 +27,7 @@ pub mod seed;
 pub mod testing;
 pub mod topic;
 pub mod user_file;
+pub mod world;
 
 /// Re-exported so that crates defining messages can `#[derive(ZeroCopySend)]` without
 /// depending on iceoryx2 themselves (the derive expands to an unqualified trait path).

@@ -146,30 +146,7 @@ pub fn recording_setup(manifest: &Manifest) -> Result<recorder::RecordingSetup> 
         robots.push(frames);
     }
     let world_obstacles = match &manifest.world {
-        Some(path) => sim::world::load_world(path)?
-            .obstacles
-            .into_iter()
-            .map(|o| recorder::WorldObstacle {
-                name: o.name,
-                shape: match o.shape {
-                    sim::world::ObstacleShape::Disk { center, radius } => {
-                        recorder::ObstacleShape::Disk { center, radius }
-                    }
-                    sim::world::ObstacleShape::Box { center, size, yaw } => {
-                        recorder::ObstacleShape::Box { center, size, yaw }
-                    }
-                    sim::world::ObstacleShape::Wall {
-                        from,
-                        to,
-                        thickness,
-                    } => recorder::ObstacleShape::Wall {
-                        from,
-                        to,
-                        thickness,
-                    },
-                },
-            })
-            .collect(),
+        Some(path) => sim::world::load_world(path)?.obstacles,
         None => Vec::new(),
     };
     Ok(recorder::RecordingSetup {

@@ -108,6 +108,7 @@ use std::io::{Seek, Write};
 use std::path::{Path, PathBuf};
 
 use interfaces::geometry::Pose2;
+use interfaces::world::Obstacle;
 use mcap::records::{MessageHeader, Metadata};
 use serde::Serialize;
 
@@ -224,34 +225,6 @@ impl RobotFrames {
     }
 }
 
-/// Obstacle geometry in the world frame, metres and radians (the world file's
-/// shapes, copied so that the recorder does not depend on the simulator).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ObstacleShape {
-    Disk {
-        center: [f64; 2],
-        radius: f64,
-    },
-    /// `size[0]` along its own x axis, `size[1]` along y, rotated by `yaw`.
-    Box {
-        center: [f64; 2],
-        size: [f64; 2],
-        yaw: f64,
-    },
-    /// A rectangle of `thickness` centred on the segment `from`–`to`.
-    Wall {
-        from: [f64; 2],
-        to: [f64; 2],
-        thickness: f64,
-    },
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct WorldObstacle {
-    pub name: String,
-    pub shape: ObstacleShape,
-}
-
 /// Everything about the stack that goes into the file besides messages.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RecordingSetup {
@@ -261,7 +234,7 @@ pub struct RecordingSetup {
     pub software_version: String,
     /// In manifest order: robot `i` of `sim/truth` is `robots[i]`.
     pub robots: Vec<RobotFrames>,
-    pub world_obstacles: Vec<WorldObstacle>,
+    pub world_obstacles: Vec<Obstacle>,
 }
 
 /// Where the world → `{r}/base_link` transforms come from.
@@ -425,7 +398,7 @@ pub(crate) struct ViewState {
 pub(crate) struct Registry {
     pub options: RecordingOptions,
     pub robots: Vec<RobotEntry>,
-    obstacles: Vec<WorldObstacle>,
+    obstacles: Vec<Obstacle>,
     pub topics: BTreeMap<String, TopicEntry>,
     /// `/tf`, `/log`, … by topic.
     fixed: BTreeMap<&'static str, u16>,

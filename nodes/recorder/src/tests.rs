@@ -10,6 +10,7 @@ use interfaces::msg::{
     Strategy, Tick,
 };
 use interfaces::robot_model::{BodyVelocity, WheelSpeeds};
+use interfaces::world::{Obstacle, ObstacleShape};
 use serde_json::Value;
 
 use super::*;
@@ -38,14 +39,14 @@ fn setup() -> RecordingSetup {
             },
         ],
         world_obstacles: vec![
-            WorldObstacle {
+            Obstacle {
                 name: "post".into(),
                 shape: ObstacleShape::Disk {
                     center: [3.0, 1.0],
                     radius: 0.2,
                 },
             },
-            WorldObstacle {
+            Obstacle {
                 name: "crate".into(),
                 shape: ObstacleShape::Box {
                     center: [5.0, -1.0],
@@ -53,7 +54,7 @@ fn setup() -> RecordingSetup {
                     yaw: 0.3,
                 },
             },
-            WorldObstacle {
+            Obstacle {
                 name: "north".into(),
                 shape: ObstacleShape::Wall {
                     from: [0.0, 0.0],

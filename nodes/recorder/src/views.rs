@@ -12,12 +12,12 @@ use interfaces::msg::{
     LeaderDetection, LeaderTrack, LocalisationPose, Message, Reference, Region,
     RelativePoseEstimate, StopReason, Strategy, Tick,
 };
+use interfaces::world::ObstacleShape;
 use serde::{Serialize, Serializer};
 
 use crate::{
-    LOG_TOPIC, Meta, OBSTACLE_HEIGHT_M, ObstacleShape, Output, RawMessage, RecordError, Registry,
-    SchemaKind, TF_STATIC_TOPIC, TF_TOPIC, TfSource, TopicEntry, ViewState, WORLD_FRAME,
-    WORLD_TOPIC,
+    LOG_TOPIC, Meta, OBSTACLE_HEIGHT_M, Output, RawMessage, RecordError, Registry, SchemaKind,
+    TF_STATIC_TOPIC, TF_TOPIC, TfSource, TopicEntry, ViewState, WORLD_FRAME, WORLD_TOPIC,
 };
 
 /// `foxglove.Log` levels.
