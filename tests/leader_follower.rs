@@ -75,8 +75,11 @@ fn table_4_1_snake_keeps_its_leaders_safely_through_four_camera_outages() {
             "{name} came {obstacle:.3} m from an obstacle"
         );
         let (v, w) = (r.max_abs_v.unwrap(), r.max_abs_omega.unwrap());
-        assert!(v <= lp.v_bar_f_mps + 1e-9, "{name}: |v| up to {v}");
-        assert!(w <= lp.omega_bar_f_radps + 1e-9, "{name}: |ω| up to {w}");
+        assert!(v <= lp.law.v_bar_f_mps + 1e-9, "{name}: |v| up to {v}");
+        assert!(
+            w <= lp.law.omega_bar_f_radps + 1e-9,
+            "{name}: |ω| up to {w}"
+        );
 
         // (t, ρ, α, free) from the truth.
         let (fi, li) = (index(name), index(leader));

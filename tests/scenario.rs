@@ -48,27 +48,7 @@ pub fn run_recorded(rel: &str, tag: &str, path: &std::path::Path) -> Vec<String>
 /// formation accuracy and the estimator's error. The distributed run must
 /// meet them too.
 pub fn assert_table_5_1_bounds(report: &echelon::report::Report) {
-    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
-    for (name, r) in &report.robots {
-        assert_eq!(r.collisions, 0, "{name} collided");
-        let obstacle = r.min_obstacle_distance_m.unwrap();
-        let robot = r.min_robot_distance_m.unwrap();
-        assert!(
-            obstacle > 0.5,
-            "{name} came {obstacle:.3} m from an obstacle"
-        );
-        assert!(robot > 0.5, "{name} came {robot:.3} m from a robot");
-        assert!(
-            r.max_abs_v.unwrap() <= limits.0,
-            "{name}: |v| {:?}",
-            r.max_abs_v
-        );
-        assert!(
-            r.max_abs_omega.unwrap() <= limits.1,
-            "{name}: |ω| {:?}",
-            r.max_abs_omega
-        );
-    }
+    support::assert_safe_run(report, "Table 5.1", 0.5, 0.5);
     for follower in ["f1", "f2"] {
         let r = &report.robots[follower];
         let converged = r.convergence_time_s.unwrap_or(f64::INFINITY);

@@ -73,27 +73,7 @@ fn tracking(recording: &Recording) -> Vec<(String, Track)> {
 }
 
 fn assert_safe(report: &Report, what: &str) {
-    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
-    for (name, r) in &report.robots {
-        assert_eq!(r.collisions, 0, "{what}: {name} collided");
-        let obstacle = r.min_obstacle_distance_m.unwrap();
-        let robot = r.min_robot_distance_m.unwrap();
-        assert!(
-            obstacle > R_O,
-            "{what}: {name} came {obstacle:.3} m from an obstacle"
-        );
-        assert!(robot > R_N, "{what}: {name} came {robot:.3} m from a robot");
-        assert!(
-            r.max_abs_v.unwrap() <= limits.0,
-            "{what}: {name} |v| {:?}",
-            r.max_abs_v
-        );
-        assert!(
-            r.max_abs_omega.unwrap() <= limits.1,
-            "{what}: {name} |ω| {:?}",
-            r.max_abs_omega
-        );
-    }
+    support::assert_safe_run(report, what, R_O, R_N);
     let l2 = report.lambda2_min.unwrap();
     assert!(
         l2 > 0.0,

@@ -16,85 +16,17 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use interfaces::ZeroCopySend;
-use interfaces::msg::{Header, Message};
 use interfaces::runtime::{Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig, monotonic_ns};
 use interfaces::topic::TopicName;
 use serde::Serialize;
 
-/// Generates a fixed-size ping payload: header, two stamps, padding.
-macro_rules! ping_payload {
-    ($name:ident, $size:expr, $type_name:literal) => {
-        #[derive(Debug, Clone, Copy, ZeroCopySend)]
-        #[repr(C)]
-        #[type_name($type_name)]
-        pub struct $name {
-            pub header: Header,
-            /// Round-trip number; 0 while warming up.
-            pub id: u64,
-            /// When the receiver got the previous message (ns, monotonic).
-            /// When this message was handed to the transport is its
-            /// `header.stamp_ns`.
-            pub received_ns: u64,
-            pub padding: [u8; $size - 64],
-        }
-        const _: () = assert!(std::mem::size_of::<$name>() == $size);
-        impl $name {
-            fn new() -> Self {
-                $name {
-                    header: Header::EMPTY,
-                    id: 0,
-                    received_ns: 0,
-                    padding: [0; $size - 64],
-                }
-            }
-        }
-        impl Serialize for $name {
-            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                (self.id, self.received_ns, self.header.stamp_ns).serialize(s)
-            }
-        }
-        impl Message for $name {
-            const TYPE_NAME: &'static str = $type_name;
-            fn header(&self) -> &Header {
-                &self.header
-            }
-            fn header_mut(&mut self) -> &mut Header {
-                &mut self.header
-            }
-        }
-        impl Stamped for $name {
-            const SIZE: usize = $size;
-            fn fresh() -> Self {
-                $name::new()
-            }
-            fn id(&self) -> u64 {
-                self.id
-            }
-            fn set_id(&mut self, id: u64) {
-                self.id = id;
-            }
-            fn stamps(&self) -> (u64, u64) {
-                (self.received_ns, self.header.stamp_ns)
-            }
-            fn set_stamps(&mut self, received_ns: u64, sent_ns: u64) {
-                self.received_ns = received_ns;
-                self.header.stamp_ns = sent_ns;
-            }
-        }
-    };
-}
+use crate::bench_transport::{StampedMessage, stamped_message};
 
-trait Stamped: Message + std::fmt::Debug {
-    const SIZE: usize;
-    fn fresh() -> Self;
-    fn id(&self) -> u64;
-    fn set_id(&mut self, id: u64);
-    fn stamps(&self) -> (u64, u64);
-    fn set_stamps(&mut self, received_ns: u64, sent_ns: u64);
-}
-
-ping_payload!(Ping64, 64, "echelon/bench/Ping64/v1");
-ping_payload!(Ping6k, 6144, "echelon/bench/Ping6k/v1");
+// Pings: `stamps[0]` is when the peer received the previous message; when a
+// message was handed to the transport is its `header.stamp_ns`. Round-trip
+// number `id`, 0 while warming up.
+stamped_message!(Ping64, 64, 1, "echelon/bench/Ping64/v1");
+stamped_message!(Ping6k, 6144, 1, "echelon/bench/Ping6k/v1");
 
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
@@ -414,7 +346,7 @@ fn spawn_peer(args: &[String]) -> Result<Child> {
     .context("start the bench peer")
 }
 
-fn iceoryx_pingpong<T: Stamped>(samples: usize) -> Result<Vec<u64>> {
+fn iceoryx_pingpong<T: StampedMessage<1>>(samples: usize) -> Result<Vec<u64>> {
     let domain = Domain::generate("bench");
     let rt = runtime(&domain, "bench")?;
     let ping_topic = TopicName::<T>::new("bench/ping");
@@ -431,7 +363,7 @@ fn iceoryx_pingpong<T: Stamped>(samples: usize) -> Result<Vec<u64>> {
         domain.name().into(),
     ])?;
     // The peer is ready when it answers; ping until it does.
-    let mut message = T::fresh();
+    let mut message = T::zeroed();
     loop {
         ping.publish(&message)?;
         if pong.wait_for_wakeup(Duration::from_millis(50))? && pong.latest()?.is_some() {
@@ -444,7 +376,8 @@ fn iceoryx_pingpong<T: Stamped>(samples: usize) -> Result<Vec<u64>> {
     let mut latencies = Vec::with_capacity(samples * 2);
     for id in 1..=samples as u64 {
         message.set_id(id);
-        message.set_stamps(0, monotonic_ns());
+        message.stamps_mut()[0] = 0;
+        message.header_mut().stamp_ns = monotonic_ns();
         ping.publish(&message)?;
         let reply = loop {
             if !pong.wait_for_wakeup(Duration::from_secs(5))? {
@@ -456,8 +389,8 @@ fn iceoryx_pingpong<T: Stamped>(samples: usize) -> Result<Vec<u64>> {
             }
         };
         let now = monotonic_ns();
-        let (peer_received, peer_sent) = reply.stamps();
-        latencies.push(peer_received.saturating_sub(message.stamps().1));
+        let (peer_received, peer_sent) = (reply.stamps()[0], reply.header().stamp_ns);
+        latencies.push(peer_received.saturating_sub(message.header().stamp_ns));
         latencies.push(now.saturating_sub(peer_sent));
     }
     let _ = peer.wait();
@@ -541,7 +474,7 @@ fn peer(
     }
 }
 
-fn iceoryx_peer<T: Stamped>(domain: &Domain, samples: usize) -> Result<()> {
+fn iceoryx_peer<T: StampedMessage<1>>(domain: &Domain, samples: usize) -> Result<()> {
     let rt = runtime(domain, "bench-peer")?;
     let ping = rt.subscribe(&TopicName::<T>::new("bench/ping"))?;
     let mut pong = rt.publish(&TopicName::<T>::new("bench/pong"))?;
@@ -554,7 +487,8 @@ fn iceoryx_peer<T: Stamped>(domain: &Domain, samples: usize) -> Result<()> {
         let Some(mut message) = latest else { continue };
         let received = monotonic_ns();
         let real = message.id() != 0;
-        message.set_stamps(received, monotonic_ns());
+        message.stamps_mut()[0] = received;
+        message.header_mut().stamp_ns = monotonic_ns();
         pong.publish(&message)?;
         if real {
             answered += 1;

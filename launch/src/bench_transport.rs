@@ -26,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use interfaces::ZeroCopySend;
-use interfaces::msg::{Header, Message};
+use interfaces::msg::Message;
 use interfaces::runtime::{
     Domain, Flow, LoopError, LoopExit, LoopSpec, Publication, Runtime, Subscription, Wake,
     monotonic_ns,
@@ -37,67 +37,90 @@ use serde::Serialize;
 /// Stamps a message carries: `[0]` when the source sent it, `[i]` when stage
 /// `i` sent it on (in the sweep, `[1]` is when the echo stage received it).
 const STAMPS: usize = 5;
-/// Header, id, stamps.
-const BLOB_HEAD: usize = 48 + 8 + 8 * STAMPS;
-
-/// A message of a fixed size: header, id, stamps, then payload bytes.
-macro_rules! blob {
-    ($name:ident, $size:expr, $type_name:literal) => {
+/// A bench message of `$size` bytes: a header, an id, `$stamps` stamps
+/// (`CLOCK_MONOTONIC`, ns), then payload bytes. Plain data throughout, so
+/// all-zero bytes are a valid value. `bench ipc`'s pings and this file's blobs
+/// are all of this one shape (`ZeroCopySend` must be in scope where it is used).
+macro_rules! stamped_message {
+    ($name:ident, $size:expr, $stamps:expr, $type_name:literal) => {
         #[derive(Debug, Clone, Copy, ZeroCopySend)]
         #[repr(C)]
         #[type_name($type_name)]
         pub struct $name {
-            pub header: Header,
+            pub header: ::interfaces::msg::Header,
             pub id: u64,
-            pub stamps: [u64; STAMPS],
-            pub payload: [u8; $size - BLOB_HEAD],
+            pub stamps: [u64; $stamps],
+            pub payload: [u8; $size - 56 - 8 * $stamps],
         }
         const _: () = assert!(std::mem::size_of::<$name>() == $size);
-        impl Serialize for $name {
-            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                (self.id, self.stamps).serialize(s)
+        impl ::serde::Serialize for $name {
+            fn serialize<S: ::serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                ::serde::Serialize::serialize(&(self.id, self.stamps, self.header.stamp_ns), s)
             }
         }
-        impl Message for $name {
+        impl ::interfaces::msg::Message for $name {
             const TYPE_NAME: &'static str = $type_name;
-            fn header(&self) -> &Header {
+            fn header(&self) -> &::interfaces::msg::Header {
                 &self.header
             }
-            fn header_mut(&mut self) -> &mut Header {
+            fn header_mut(&mut self) -> &mut ::interfaces::msg::Header {
                 &mut self.header
             }
         }
-        impl Blob for $name {
+        impl $crate::bench_transport::StampedMessage<$stamps> for $name {
             const SIZE: usize = $size;
+            fn zeroed() -> Self {
+                $name {
+                    header: ::interfaces::msg::Header::EMPTY,
+                    id: 0,
+                    stamps: [0; $stamps],
+                    payload: [0; $size - 56 - 8 * $stamps],
+                }
+            }
             fn id(&self) -> u64 {
                 self.id
             }
-            fn stamps(&self) -> &[u64; STAMPS] {
+            fn set_id(&mut self, id: u64) {
+                self.id = id;
+            }
+            fn stamps(&self) -> &[u64; $stamps] {
                 &self.stamps
+            }
+            fn stamps_mut(&mut self) -> &mut [u64; $stamps] {
+                &mut self.stamps
             }
         }
     };
 }
+pub(crate) use stamped_message;
 
-/// What the chain code needs of a blob.
-pub trait Blob: Message + std::fmt::Debug {
+/// What the benches need of a [`stamped_message!`] with `N` stamps.
+pub trait StampedMessage<const N: usize>: Message + std::fmt::Debug {
     const SIZE: usize;
+    /// All zero: id 0, no stamps, an empty header.
+    fn zeroed() -> Self;
     fn id(&self) -> u64;
-    fn stamps(&self) -> &[u64; STAMPS];
+    fn set_id(&mut self, id: u64);
+    fn stamps(&self) -> &[u64; N];
+    fn stamps_mut(&mut self) -> &mut [u64; N];
 }
 
+/// A chain's message: `[0]` stamped by the source, `[i]` by stage `i`.
+pub trait Blob: StampedMessage<STAMPS> {}
+impl<T: StampedMessage<STAMPS>> Blob for T {}
+
 // The chapter 5 pipeline's hops, by the size of what crosses them (at least
-// BLOB_HEAD): detection 80 B, estimate 160 B, leader track 32 824 B,
+// 56 + 8 · STAMPS): detection 80 B, estimate 160 B, leader track 32 824 B,
 // reference 104 B, command 64 B.
-blob!(Hop96, 96, "echelon/bench/Hop96/v1");
-blob!(Hop160, 160, "echelon/bench/Hop160/v1");
-blob!(Hop32824, 32824, "echelon/bench/Hop32824/v1");
-blob!(Hop104, 104, "echelon/bench/Hop104/v1");
+stamped_message!(Hop96, 96, STAMPS, "echelon/bench/Hop96/v1");
+stamped_message!(Hop160, 160, STAMPS, "echelon/bench/Hop160/v1");
+stamped_message!(Hop32824, 32824, STAMPS, "echelon/bench/Hop32824/v1");
+stamped_message!(Hop104, 104, STAMPS, "echelon/bench/Hop104/v1");
 // The sweep: a small message, a laser scan, a point cloud's worth, an image.
-blob!(Sweep96, 96, "echelon/bench/Sweep96/v1");
-blob!(Sweep6k, 6144, "echelon/bench/Sweep6k/v1");
-blob!(Sweep64k, 65536, "echelon/bench/Sweep64k/v1");
-blob!(Sweep1M, 1_048_576, "echelon/bench/Sweep1M/v1");
+stamped_message!(Sweep96, 96, STAMPS, "echelon/bench/Sweep96/v1");
+stamped_message!(Sweep6k, 6144, STAMPS, "echelon/bench/Sweep6k/v1");
+stamped_message!(Sweep64k, 65536, STAMPS, "echelon/bench/Sweep64k/v1");
+stamped_message!(Sweep1M, 1_048_576, STAMPS, "echelon/bench/Sweep1M/v1");
 
 /// The chain's message sizes: what the source sends, then what each of the
 /// four stages sends on (the last is what reaches the base).

@@ -215,3 +215,39 @@ pub fn pid_of(stack: &mut LaunchedStack, process: &str) -> i32 {
         })
         .unwrap_or_else(|| panic!("no `{marker}N)` line: {:#?}", stack.log))
 }
+
+/// The safety every scenario's report must show, robot by robot: no collision,
+/// more than `obstacle_m` from every obstacle and `robot_m` from every other
+/// robot, and within the P3-AT's speed limits (robots/p3at.urdf). `what` names
+/// the run in the failure messages.
+pub fn assert_safe_run(
+    report: &echelon::report::Report,
+    what: &str,
+    obstacle_m: f64,
+    robot_m: f64,
+) {
+    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
+    for (name, r) in &report.robots {
+        assert_eq!(r.collisions, 0, "{what}: {name} collided");
+        let obstacle = r.min_obstacle_distance_m.unwrap();
+        let robot = r.min_robot_distance_m.unwrap();
+        assert!(
+            obstacle > obstacle_m,
+            "{what}: {name} came {obstacle:.3} m from an obstacle"
+        );
+        assert!(
+            robot > robot_m,
+            "{what}: {name} came {robot:.3} m from a robot"
+        );
+        assert!(
+            r.max_abs_v.unwrap() <= limits.0,
+            "{what}: {name} |v| {:?}",
+            r.max_abs_v
+        );
+        assert!(
+            r.max_abs_omega.unwrap() <= limits.1,
+            "{what}: {name} |ω| {:?}",
+            r.max_abs_omega
+        );
+    }
+}

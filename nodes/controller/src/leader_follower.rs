@@ -23,6 +23,7 @@
 
 use interfaces::geometry::{Pose2, wrap_angle};
 use interfaces::robot_model::BodyVelocity;
+use serde::{Deserialize, Serialize};
 
 use crate::obstacle::ObstaclePoint;
 use crate::path::{AvoidanceGains, FollowingGains, ObstacleRegion, Path, PathFollower, avoid};
@@ -133,16 +134,41 @@ pub struct TrackingGains {
     pub rho: Barrier,
     /// B_α (4.8), radians.
     pub alpha: Barrier,
+    pub law: TrackingLaw,
+}
+
+/// The gains and speed bounds of (4.9), in the units `[leader_follower]` gives
+/// them in (its keys are these fields); Table 4.1 by default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrackingLaw {
     pub k_rho: f64,
     pub delta_rho: f64,
     pub k_alpha: f64,
     pub delta_alpha: f64,
-    /// v̄_l (m/s): the leader's speed bound the law compensates.
+    /// v̄_l (m/s): the leader's speed bound the law compensates; in a snake
+    /// formation the same 0.5 for follower 2, whose leader is follower 1
+    /// (docs/algorithms.md §4).
     pub v_bar_l_mps: f64,
-    /// v̄_f (m/s): the follower's speed bound (|v| is saturated to it).
+    /// v̄_f (m/s), ω̄_f (rad/s): the follower's own bounds (every command is
+    /// saturated to them, and to the robot's limits).
     pub v_bar_f_mps: f64,
-    /// ω̄_f (rad/s).
     pub omega_bar_f_radps: f64,
+}
+
+impl Default for TrackingLaw {
+    /// Table 4.1.
+    fn default() -> Self {
+        TrackingLaw {
+            k_rho: 0.007,
+            delta_rho: 0.1,
+            k_alpha: 0.7,
+            delta_alpha: 0.1,
+            v_bar_l_mps: 0.5,
+            v_bar_f_mps: 1.0,
+            omega_bar_f_radps: 2.5,
+        }
+    }
 }
 
 /// (4.9) for a leader at range ρ and bearing α (follower frame):
@@ -153,13 +179,13 @@ pub fn tracking_law(rho: f64, alpha: f64, g: &TrackingGains) -> BodyVelocity {
     let rho = rho.max(1e-3);
     let grad_rho = g.rho.gradient(rho);
     let grad_alpha = g.alpha.gradient(alpha);
-    let vl = g.v_bar_l_mps;
-    let v = (g.k_rho * grad_rho + vl * (vl * grad_rho / g.delta_rho).tanh())
+    let vl = g.law.v_bar_l_mps;
+    let v = (g.law.k_rho * grad_rho + vl * (vl * grad_rho / g.law.delta_rho).tanh())
         / alpha.cos().max(COS_ALPHA_FLOOR);
-    let v = v.clamp(-g.v_bar_f_mps, g.v_bar_f_mps);
+    let v = v.clamp(-g.law.v_bar_f_mps, g.law.v_bar_f_mps);
     let omega = v / rho * alpha.sin()
-        + vl / rho * (vl * grad_alpha / (rho * g.delta_alpha)).tanh()
-        + g.k_alpha * grad_alpha;
+        + vl / rho * (vl * grad_alpha / (rho * g.law.delta_alpha)).tanh()
+        + g.law.k_alpha * grad_alpha;
     BodyVelocity {
         v_mps: v,
         omega_radps: omega,
@@ -214,32 +240,36 @@ pub struct ConditionReport {
 
 impl ConditionReport {
     pub fn evaluate(t: &TrackingGains, f: &FollowingGains, a: &AvoidanceGains) -> Self {
-        let (vf, wf, vl) = (t.v_bar_f_mps, t.omega_bar_f_radps, t.v_bar_l_mps);
+        let (vf, wf, vl) = (
+            t.law.v_bar_f_mps,
+            t.law.omega_bar_f_radps,
+            t.law.v_bar_l_mps,
+        );
         let xi_rho = t.alpha.min.cos().min(t.alpha.max.cos());
         let xi_printed = t.alpha.min.sin().min(t.alpha.max.sin());
         let xi_corrected = t.alpha.min.sin().abs().max(t.alpha.max.sin().abs());
         let rho_min = t.rho.min;
         let k_alpha_bound =
             |xi: f64| (wf * rho_min - vl - vf * xi) / (t.alpha.gradient_bound() * rho_min);
-        let rho_set = t.rho.convergence_set(t.k_rho, t.delta_rho);
-        let alpha_set = t.alpha.convergence_set(t.k_alpha, t.delta_alpha);
+        let rho_set = t.rho.convergence_set(t.law.k_rho, t.law.delta_rho);
+        let alpha_set = t.alpha.convergence_set(t.law.k_alpha, t.law.delta_alpha);
         let inside = |(lo, hi): (f64, f64), b: &Barrier| lo > b.min && hi < b.max;
         Self {
             xi_alpha_printed: xi_printed,
             xi_alpha_corrected: xi_corrected,
             k_rho: Condition::new(
                 "k_ρ ≤ (v̄_f ξ_ρ − v̄_l)/G_ρ",
-                t.k_rho,
+                t.law.k_rho,
                 (vf * xi_rho - vl) / t.rho.gradient_bound(),
             ),
             k_alpha_printed: Condition::new(
                 "k_α ≤ (ω̄_f ρ_min − v̄_l − v̄_f ξ_α)/(G_α ρ_min), ξ_α = min(sin α_min, sin α_max) (as printed)",
-                t.k_alpha,
+                t.law.k_alpha,
                 k_alpha_bound(xi_printed),
             ),
             k_alpha_corrected: Condition::new(
                 "k_α ≤ (ω̄_f ρ_min − v̄_l − v̄_f ξ_α)/(G_α ρ_min), ξ_α = max(|sin α_min|, |sin α_max|) (corrected)",
-                t.k_alpha,
+                t.law.k_alpha,
                 k_alpha_bound(xi_corrected),
             ),
             rho_set,
@@ -333,8 +363,10 @@ impl ConditionReport {
     }
 }
 
-/// Algorithm 4.2's timing (our design choices at the goal, module docs).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Algorithm 4.2's timing (our design choices at the goal, module docs), as
+/// `[leader_follower]` gives it (its keys are these fields).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SearchConfig {
     /// No detection for this long (s): the leader is lost.
     pub loss_after_s: f64,
@@ -347,6 +379,18 @@ pub struct SearchConfig {
     pub search_timeout_s: f64,
     /// The goal of the straight path is reached within this distance (m).
     pub goal_tolerance_m: f64,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        SearchConfig {
+            loss_after_s: 0.3,
+            hold_s: 1.0,
+            search_omega_radps: 0.5,
+            search_timeout_s: 20.0,
+            goal_tolerance_m: 0.1,
+        }
+    }
 }
 
 /// Everything the strategy needs.
@@ -481,10 +525,10 @@ impl LeaderFollower {
     fn saturate(&self, v: BodyVelocity) -> BodyVelocity {
         let t = &self.config.tracking;
         BodyVelocity {
-            v_mps: v.v_mps.clamp(-t.v_bar_f_mps, t.v_bar_f_mps),
+            v_mps: v.v_mps.clamp(-t.law.v_bar_f_mps, t.law.v_bar_f_mps),
             omega_radps: v
                 .omega_radps
-                .clamp(-t.omega_bar_f_radps, t.omega_bar_f_radps),
+                .clamp(-t.law.omega_bar_f_radps, t.law.omega_bar_f_radps),
         }
     }
 
@@ -529,7 +573,7 @@ impl LeaderFollower {
         let now = input.t_ns;
         let odom = input.odom;
         let s = self.config.search;
-        let omega_bar = self.config.tracking.omega_bar_f_radps;
+        let omega_bar = self.config.tracking.law.omega_bar_f_radps;
 
         // A detection of this tick: track (re-detection ends any search).
         if let Some((rho, alpha)) = input.detection {
@@ -674,13 +718,7 @@ mod tests {
             tracking: TrackingGains {
                 rho: Barrier::new("rho", 10.0, 1.0, 1.5, 3.0).unwrap(),
                 alpha: Barrier::new("alpha", 1.0, deg(-35.0), 0.0, deg(35.0)).unwrap(),
-                k_rho: 0.007,
-                delta_rho: 0.1,
-                k_alpha: 0.7,
-                delta_alpha: 0.1,
-                v_bar_l_mps: 0.5,
-                v_bar_f_mps: 1.0,
-                omega_bar_f_radps: 2.5,
+                law: TrackingLaw::default(),
             },
             following: FollowingGains {
                 v_follow_mps: 0.3,
@@ -698,13 +736,7 @@ mod tests {
                 alpha_od_rad: deg(99.0),
                 v_avoid_mps: 0.3,
             },
-            search: SearchConfig {
-                loss_after_s: 0.3,
-                hold_s: 1.0,
-                search_omega_radps: 0.5,
-                search_timeout_s: 20.0,
-                goal_tolerance_m: 0.1,
-            },
+            search: SearchConfig::default(),
         }
     }
 
@@ -712,8 +744,12 @@ mod tests {
     fn table_4_2() -> LeaderFollowerConfig {
         let mut c = table_4_1();
         let t = &mut c.tracking;
-        (t.v_bar_l_mps, t.v_bar_f_mps, t.omega_bar_f_radps) = (0.3, 0.7, 2.0);
-        (t.k_rho, t.delta_rho, t.k_alpha) = (0.0068, 0.35, 0.39);
+        (
+            t.law.v_bar_l_mps,
+            t.law.v_bar_f_mps,
+            t.law.omega_bar_f_radps,
+        ) = (0.3, 0.7, 2.0);
+        (t.law.k_rho, t.law.delta_rho, t.law.k_alpha) = (0.0068, 0.35, 0.39);
         c.avoidance.rho_sen_m = 0.9;
         c.avoidance.beta_ao = 1.0;
         c.avoidance.alpha_od_rad = 120f64.to_radians();
@@ -836,11 +872,13 @@ mod tests {
             }
             lo
         };
-        let rho = t.rho.convergence_set(t.k_rho, t.delta_rho);
-        let alpha = t.alpha.convergence_set(t.k_alpha, t.delta_alpha);
-        assert!((rho.0 - edge(&t.rho, t.k_rho, t.delta_rho, t.rho.min)).abs() < 1e-9);
-        assert!((rho.1 - edge(&t.rho, t.k_rho, t.delta_rho, t.rho.max)).abs() < 1e-9);
-        assert!((alpha.1 - edge(&t.alpha, t.k_alpha, t.delta_alpha, t.alpha.max)).abs() < 1e-9);
+        let rho = t.rho.convergence_set(t.law.k_rho, t.law.delta_rho);
+        let alpha = t.alpha.convergence_set(t.law.k_alpha, t.law.delta_alpha);
+        assert!((rho.0 - edge(&t.rho, t.law.k_rho, t.law.delta_rho, t.rho.min)).abs() < 1e-9);
+        assert!((rho.1 - edge(&t.rho, t.law.k_rho, t.law.delta_rho, t.rho.max)).abs() < 1e-9);
+        assert!(
+            (alpha.1 - edge(&t.alpha, t.law.k_alpha, t.law.delta_alpha, t.alpha.max)).abs() < 1e-9
+        );
         assert!((alpha.0 + alpha.1).abs() < 1e-12);
         // What docs/algorithms.md §4 quotes: (ρ_d − 0.025, ρ_d + 0.224) m, ±2.1°.
         assert!((rho.0 - (1.5 - 0.025)).abs() < 5e-4, "{rho:?}");
@@ -898,11 +936,11 @@ mod tests {
         let rho_set = c
             .tracking
             .rho
-            .convergence_set(c.tracking.k_rho, c.tracking.delta_rho);
+            .convergence_set(c.tracking.law.k_rho, c.tracking.law.delta_rho);
         let alpha_set = c
             .tracking
             .alpha
-            .convergence_set(c.tracking.k_alpha, c.tracking.delta_alpha);
+            .convergence_set(c.tracking.law.k_alpha, c.tracking.law.delta_alpha);
         for (t, s, _, _) in &run {
             assert!(s.velocity.v_mps.abs() <= 1.0 && s.velocity.omega_radps.abs() <= 2.5);
             if *t > 30.0 {

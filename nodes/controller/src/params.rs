@@ -212,17 +212,10 @@ pub struct LeaderFollowerParams {
     pub alpha_max_deg: f64,
     pub beta_rho: f64,
     pub beta_alpha: f64,
-    pub k_rho: f64,
-    pub delta_rho: f64,
-    pub k_alpha: f64,
-    pub delta_alpha: f64,
-    /// v̄_l (m/s): the leader's speed bound; in a snake formation the same 0.5 for
-    /// follower 2, whose leader is follower 1 (docs/algorithms.md §4).
-    pub v_bar_l_mps: f64,
-    /// v̄_f, ω̄_f: the follower's own bounds (every command is saturated to them, and
-    /// to the robot's limits).
-    pub v_bar_f_mps: f64,
-    pub omega_bar_f_radps: f64,
+    /// k_rho, delta_rho, k_alpha, delta_alpha, v_bar_l_mps, v_bar_f_mps,
+    /// omega_bar_f_radps: the gains and bounds of (4.9), as the strategy takes them.
+    #[serde(flatten)]
+    pub law: leader_follower::TrackingLaw,
     /// v_follow of (4.11, 4.12) (m/s), on the way to the last seen leader position.
     pub v_follow_mps: f64,
     pub k1: f64,
@@ -242,16 +235,10 @@ pub struct LeaderFollowerParams {
     /// Laser points within the leader's radius plus this (m) of its position are
     /// not obstacles while it is tracked.
     pub mask_margin_m: f64,
-    /// Algorithm 4.2 (our choices, not the thesis's): no detection for this long
-    /// means lost (s); at the goal hold the path's heading for `hold_s`, then rotate
-    /// in place at `search_omega_radps`; `search_timeout_s` after the loss, stand
-    /// still and report `leader_lost`.
-    pub loss_after_s: f64,
-    pub hold_s: f64,
-    pub search_omega_radps: f64,
-    pub search_timeout_s: f64,
-    /// The last seen leader position counts as reached within this (m).
-    pub goal_tolerance_m: f64,
+    /// loss_after_s, hold_s, search_omega_radps, search_timeout_s,
+    /// goal_tolerance_m: Algorithm 4.2's timing (our choices, not the thesis's).
+    #[serde(flatten)]
+    pub search: SearchConfig,
 }
 
 impl Default for LeaderFollowerParams {
@@ -265,13 +252,7 @@ impl Default for LeaderFollowerParams {
             alpha_max_deg: 35.0,
             beta_rho: 10.0,
             beta_alpha: 1.0,
-            k_rho: 0.007,
-            delta_rho: 0.1,
-            k_alpha: 0.7,
-            delta_alpha: 0.1,
-            v_bar_l_mps: 0.5,
-            v_bar_f_mps: 1.0,
-            omega_bar_f_radps: 2.5,
+            law: leader_follower::TrackingLaw::default(),
             v_follow_mps: 0.3,
             k1: 1.0,
             k2: 1.0,
@@ -286,11 +267,7 @@ impl Default for LeaderFollowerParams {
             v_avoid_mps: 0.3,
             sensing_range_m: 3.0,
             mask_margin_m: 0.2,
-            loss_after_s: 0.3,
-            hold_s: 1.0,
-            search_omega_radps: 0.5,
-            search_timeout_s: 20.0,
-            goal_tolerance_m: 0.1,
+            search: SearchConfig::default(),
         }
     }
 }
@@ -939,24 +916,24 @@ impl LeaderFollowerParams {
             self.alpha_max_deg.max(-self.alpha_min_deg),
         )?;
         let named = [
-            ("k_rho", self.k_rho),
-            ("delta_rho", self.delta_rho),
-            ("k_alpha", self.k_alpha),
-            ("delta_alpha", self.delta_alpha),
-            ("v_bar_l_mps", self.v_bar_l_mps),
-            ("v_bar_f_mps", self.v_bar_f_mps),
-            ("omega_bar_f_radps", self.omega_bar_f_radps),
+            ("k_rho", self.law.k_rho),
+            ("delta_rho", self.law.delta_rho),
+            ("k_alpha", self.law.k_alpha),
+            ("delta_alpha", self.law.delta_alpha),
+            ("v_bar_l_mps", self.law.v_bar_l_mps),
+            ("v_bar_f_mps", self.law.v_bar_f_mps),
+            ("omega_bar_f_radps", self.law.omega_bar_f_radps),
             ("v_follow_mps", self.v_follow_mps),
-            ("loss_after_s", self.loss_after_s),
-            ("search_timeout_s", self.search_timeout_s),
-            ("goal_tolerance_m", self.goal_tolerance_m),
+            ("loss_after_s", self.search.loss_after_s),
+            ("search_timeout_s", self.search.search_timeout_s),
+            ("goal_tolerance_m", self.search.goal_tolerance_m),
         ];
         for (key, value) in named {
             positive(key, value).map_err(ParamsError::in_table(T))?;
         }
         for (key, value) in [
-            ("hold_s", self.hold_s),
-            ("search_omega_radps", self.search_omega_radps),
+            ("hold_s", self.search.hold_s),
+            ("search_omega_radps", self.search.search_omega_radps),
             ("mask_margin_m", self.mask_margin_m),
         ] {
             non_negative(key, value).map_err(ParamsError::in_table(T))?;
@@ -970,23 +947,11 @@ impl LeaderFollowerParams {
             tracking: leader_follower::TrackingGains {
                 rho,
                 alpha,
-                k_rho: self.k_rho,
-                delta_rho: self.delta_rho,
-                k_alpha: self.k_alpha,
-                delta_alpha: self.delta_alpha,
-                v_bar_l_mps: self.v_bar_l_mps,
-                v_bar_f_mps: self.v_bar_f_mps,
-                omega_bar_f_radps: self.omega_bar_f_radps,
+                law: self.law,
             },
             following,
             avoidance,
-            search: SearchConfig {
-                loss_after_s: self.loss_after_s,
-                hold_s: self.hold_s,
-                search_omega_radps: self.search_omega_radps,
-                search_timeout_s: self.search_timeout_s,
-                goal_tolerance_m: self.goal_tolerance_m,
-            },
+            search: self.search,
         })
     }
 
@@ -1004,16 +969,16 @@ impl LeaderFollowerParams {
     /// The conditions that fail, and bounds beyond the robot's limits: warnings.
     pub fn warnings(&self, limits: &VelocityLimits) -> Vec<String> {
         let mut out = self.conditions().map(|c| c.warnings()).unwrap_or_default();
-        if self.v_bar_f_mps > limits.v_max_mps.min(-limits.v_min_mps) {
+        if self.law.v_bar_f_mps > limits.v_max_mps.min(-limits.v_min_mps) {
             out.push(format!(
                 "leader_follower.v_bar_f_mps = {} exceeds the robot's speed limits [{}, {}] m/s",
-                self.v_bar_f_mps, limits.v_min_mps, limits.v_max_mps
+                self.law.v_bar_f_mps, limits.v_min_mps, limits.v_max_mps
             ));
         }
-        if self.omega_bar_f_radps > limits.omega_max_radps {
+        if self.law.omega_bar_f_radps > limits.omega_max_radps {
             out.push(format!(
                 "leader_follower.omega_bar_f_radps = {} exceeds the robot's ω_max = {} rad/s",
-                self.omega_bar_f_radps, limits.omega_max_radps
+                self.law.omega_bar_f_radps, limits.omega_max_radps
             ));
         }
         out
@@ -1077,9 +1042,9 @@ mod tests {
             (1.0, 1.5, 3.0)
         );
         assert!((c.tracking.alpha.max - 35f64.to_radians()).abs() < 1e-12);
-        assert_eq!((c.tracking.k_rho, c.tracking.k_alpha), (0.007, 0.7));
+        assert_eq!((c.tracking.law.k_rho, c.tracking.law.k_alpha), (0.007, 0.7));
         assert_eq!(
-            (c.tracking.v_bar_f_mps, c.tracking.omega_bar_f_radps),
+            (c.tracking.law.v_bar_f_mps, c.tracking.law.omega_bar_f_radps),
             (1.0, 2.5)
         );
         assert_eq!((c.following.v_follow_mps, c.avoidance.k_ao), (0.3, 1.0));
