@@ -23,13 +23,6 @@
 //! simulation (world, URDFs, start poses), for the `sim` node and for `check`.
 
 pub mod bench;
-pub mod bench_all;
-pub mod bench_bridge;
-pub mod bench_latency;
-pub mod bench_recorder;
-pub mod bench_sim;
-pub mod bench_transport;
-pub mod bench_watchdog;
 pub mod chapter4;
 pub mod flexibility;
 pub mod introspect;

@@ -26,6 +26,12 @@ pub trait NodeParams: DeserializeOwned {
     fn validate(&self) -> Result<(), String>;
 }
 
+impl NodeParams for crate::bench::probe::ProbeParams {
+    fn validate(&self) -> Result<(), String> {
+        crate::bench::probe::ProbeParams::validate(self)
+    }
+}
+
 impl NodeParams for demo::TickerParams {
     fn validate(&self) -> Result<(), String> {
         demo::TickerParams::validate(self).map_err(|e| e.to_string())
@@ -516,10 +522,10 @@ pub const KINDS: &[NodeKind] = &[
     NodeKind {
         name: "latency_probe",
         summary: "`echelon bench latency`'s synthetic source: camera, bases, laser and tick at a fixed rate, timing every stage",
-        check_params: check::<crate::bench_latency::ProbeParams>,
+        check_params: check::<crate::bench::probe::ProbeParams>,
         run: |rt, cx| {
-            let params: crate::bench_latency::ProbeParams = parse(&cx.params)?;
-            crate::bench_latency::run_probe(rt, &params, &cx.placement()?)
+            let params: crate::bench::probe::ProbeParams = parse(&cx.params)?;
+            crate::bench::probe::run_probe(rt, &params, &cx.placement()?)
         },
         check_stack: Some(needs_leader),
         ports: |manifest, process| {

@@ -67,7 +67,7 @@ macro_rules! stamped_message {
                 &mut self.header
             }
         }
-        impl $crate::bench_transport::StampedMessage<$stamps> for $name {
+        impl $crate::bench::transport::StampedMessage<$stamps> for $name {
             const SIZE: usize = $size;
             fn zeroed() -> Self {
                 $name {
@@ -198,7 +198,7 @@ impl Drop for Stages {
 }
 
 fn spawn_stage(args: &[String]) -> Result<Child> {
-    crate::bench_watchdog::spawn(
+    super::watchdog::spawn(
         Command::new(std::env::current_exe()?)
             .args(["bench", "stage"])
             .args(args)
@@ -313,7 +313,7 @@ fn iox_chain(
 ) -> Result<ChainTimes> {
     let domain = Domain::generate("bench-chain");
     let result = (|| {
-        let rt = crate::bench::runtime(&domain, "bench-source")?;
+        let rt = super::watchdog::runtime(&domain, "bench-source")?;
         let mut stages = Stages(Vec::new());
         for i in 1..sizes.len() {
             let mut args = stage_args("iceoryx2", sizes, i, echo);
@@ -525,7 +525,7 @@ pub fn stage(args: StageArgs) -> Result<()> {
     match args.transport {
         Transport::Iceoryx2 => {
             let domain = Domain::new(args.domain.as_deref().unwrap_or_default())?;
-            let rt = crate::bench::runtime(&domain, &format!("bench-stage-{}", args.index))?;
+            let rt = super::watchdog::runtime(&domain, &format!("bench-stage-{}", args.index))?;
             with_blob!(args.in_size, args.echo, I => {
                 let input: Subscription<I> = rt.subscribe(&topic::<I>(args.index - 1))?;
                 with_blob!(args.out_size, args.echo, O => {

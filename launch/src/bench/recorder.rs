@@ -72,7 +72,7 @@ pub fn run(file: &Path, runs: usize, json: bool) -> Result<()> {
             } {
                 let (times, seconds) = one_run(&file, recorded.then_some(recording.as_path()))?;
                 stack_seconds = seconds;
-                crate::bench_watchdog::progress(
+                super::watchdog::progress(
                     "recorder",
                     &format!(
                         "run {}/{runs} {}: {:.2} s wall, {:.2} s CPU",

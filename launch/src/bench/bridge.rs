@@ -20,7 +20,8 @@ use interfaces::runtime::{Domain, Subscription, monotonic_ns};
 use interfaces::topic::names;
 use serde::Serialize;
 
-use crate::bench::{Percentiles, runtime};
+use super::stats::Percentiles;
+use super::watchdog::runtime;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct BridgeArgs {
@@ -96,7 +97,7 @@ pub fn run(args: &BridgeArgs) -> Result<BridgeBench> {
     }
     let dir = std::env::temp_dir().join(format!("echelon-bench-bridge-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
-    crate::bench_watchdog::progress(
+    super::watchdog::progress(
         "bridge",
         &format!(
             "{} samples through two bridges at {} Hz",
@@ -121,7 +122,7 @@ fn measure(args: &BridgeArgs, dir: &Path) -> Result<BridgeBench> {
         .with_context(|| format!("create {}", log_path.display()))?;
     let domain = Domain::generate("bench-bridge");
     let far = domain.sub("b")?;
-    let child = crate::bench_watchdog::spawn(
+    let child = super::watchdog::spawn(
         Command::new(std::env::current_exe()?)
             .arg("launch")
             .arg(&file)
@@ -251,5 +252,5 @@ pub fn table(b: &BridgeBench) -> String {
 }
 
 pub fn main(args: &BridgeArgs) -> Result<()> {
-    crate::bench::print_result(args.json, &run(args)?, table)
+    super::stats::print_result(args.json, &run(args)?, table)
 }

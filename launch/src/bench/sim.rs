@@ -15,7 +15,7 @@ use serde::Serialize;
 use sim::params::SimParams;
 use sim::simulation::{RobotSetup, Simulation};
 
-use crate::bench::Percentiles;
+use super::stats::Percentiles;
 
 #[derive(Debug, Serialize)]
 pub struct SimBench {
@@ -37,8 +37,8 @@ pub struct LaserCost {
 
 /// The robot and the world of the bench, inside the binary: it runs wherever
 /// it is installed, away from the source tree.
-const P3AT_URDF: &str = include_str!("../../robots/p3at.urdf");
-const CH5_WORLD: &str = include_str!("../worlds/ch5.toml");
+const P3AT_URDF: &str = include_str!("../../../robots/p3at.urdf");
+const CH5_WORLD: &str = include_str!("../../worlds/ch5.toml");
 
 fn robots(starts: &[(&str, Pose2, Option<&str>)]) -> Result<Vec<RobotSetup>> {
     let model = sim::robot::parse_robot(Path::new("p3at.urdf"), P3AT_URDF)?;
@@ -80,7 +80,7 @@ pub fn run(seconds: f64, json: bool) -> Result<()> {
 /// Runs the simulator alone for `seconds` of stack time, then the laser costs.
 pub fn measure(seconds: f64) -> Result<SimBench> {
     anyhow::ensure!(seconds > 0.0, "--seconds must be > 0");
-    crate::bench_watchdog::progress("sim", "the chapter 5 world, three robots");
+    super::watchdog::progress("sim", "the chapter 5 world, three robots");
     let world = sim::world::parse_world(Path::new("ch5.toml"), CH5_WORLD)?;
     let team = robots(&[
         ("leader", Pose2::new(0.0, 0.0, 0.0), None),

@@ -5,26 +5,26 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use crate::bench_latency::{self, LatencyArgs};
-use crate::bench_watchdog::progress;
+use super::latency::{self, LatencyArgs};
+use super::watchdog::progress;
 
 pub fn run(samples: usize, output: Option<&Path>) -> Result<()> {
-    let latency = bench_latency::run(&LatencyArgs::all(samples))?;
+    let latency = latency::run(&LatencyArgs::all(samples))?;
     progress("all", "bridge");
-    let bridge = crate::bench_bridge::run(&crate::bench_bridge::BridgeArgs {
+    let bridge = super::bridge::run(&super::bridge::BridgeArgs {
         samples: (samples / 20).max(100),
         rate_hz: 500.0,
         json: false,
     })?;
     progress("all", "estimator");
-    let estimator = crate::bench::estimator_rows(&[1000, 6000, 100_000], 200);
+    let estimator = super::estimator::estimator_rows(&[1000, 6000, 100_000], 200);
     progress("all", "simulator");
-    let sim = crate::bench_sim::measure(160.0)?;
+    let sim = super::sim::measure(160.0)?;
 
     let mut md = String::from("## echelon bench all\n\n### Latency\n\n");
-    md.push_str(&bench_latency::table(&latency));
+    md.push_str(&latency::table(&latency));
     md.push_str("\n### Between computers (the bridge, on loopback)\n\n");
-    md.push_str(&crate::bench_bridge::table(&bridge));
+    md.push_str(&super::bridge::table(&bridge));
     md.push_str("\n### Particle filter (one core)\n\n| L | step µs (p50) | ns / particle |\n|---|---|---|\n");
     for r in &estimator {
         md.push_str(&format!(

@@ -24,7 +24,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use interfaces::runtime::Domain;
+use interfaces::runtime::{Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig};
 
 /// The exit code of a bench the watchdog stopped (as `timeout(1)`'s).
 pub const EXIT_TIMED_OUT: i32 = 124;
@@ -185,4 +185,15 @@ pub fn register_domain(domain: &Domain) {
             s.domains.push(domain.clone());
         }
     }
+}
+
+/// A bench process's membership of `domain`, in real time.
+pub(crate) fn runtime(domain: &Domain, name: &str) -> Result<Runtime> {
+    register_domain(domain);
+    Ok(Runtime::start(RuntimeConfig {
+        name: name.to_owned(),
+        domain: domain.clone(),
+        mode: Mode::Realtime,
+        realtime: RealtimeSettings::default(),
+    })?)
 }
