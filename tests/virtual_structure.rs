@@ -23,16 +23,8 @@ const R_N: f64 = 0.65;
 /// Runs `manifest` (under launch/sim/) recorded to `path`; the recording and
 /// its report.
 fn run(manifest: &str, path: &Path) -> (Recording, Report) {
-    let domain = unique_domain("table31");
-    let manifest = support::repo().join("launch/sim").join(manifest);
-    let record = path.display().to_string();
-    let mut stack = LaunchedStack::launch(&manifest, &domain, &["--record", &record]);
-    let status = stack
-        .wait_exit(RUN_TIMEOUT)
-        .expect("the scenario did not finish");
-    assert!(status.success(), "the scenario failed: {:#?}", stack.log);
-    let missed: Vec<&String> = stack
-        .log
+    let log = crate::scenario::run_recorded(&format!("launch/sim/{manifest}"), "table31", path);
+    let missed: Vec<&String> = log
         .iter()
         .filter(|l| l.contains("no command from"))
         .collect();
