@@ -23,16 +23,8 @@ const R_N: f64 = 0.65;
 /// Runs `manifest` (under launch/sim/) recorded to `path`; the recording and
 /// its report.
 fn run(manifest: &str, path: &Path) -> (Recording, Report) {
-    let domain = unique_domain("table31");
-    let manifest = support::repo().join("launch/sim").join(manifest);
-    let record = path.display().to_string();
-    let mut stack = LaunchedStack::launch(&manifest, &domain, &["--record", &record]);
-    let status = stack
-        .wait_exit(RUN_TIMEOUT)
-        .expect("the scenario did not finish");
-    assert!(status.success(), "the scenario failed: {:#?}", stack.log);
-    let missed: Vec<&String> = stack
-        .log
+    let log = crate::scenario::run_recorded(&format!("launch/sim/{manifest}"), "table31", path);
+    let missed: Vec<&String> = log
         .iter()
         .filter(|l| l.contains("no command from"))
         .collect();
@@ -73,27 +65,7 @@ fn tracking(recording: &Recording) -> Vec<(String, Track)> {
 }
 
 fn assert_safe(report: &Report, what: &str) {
-    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
-    for (name, r) in &report.robots {
-        assert_eq!(r.collisions, 0, "{what}: {name} collided");
-        let obstacle = r.min_obstacle_distance_m.unwrap();
-        let robot = r.min_robot_distance_m.unwrap();
-        assert!(
-            obstacle > R_O,
-            "{what}: {name} came {obstacle:.3} m from an obstacle"
-        );
-        assert!(robot > R_N, "{what}: {name} came {robot:.3} m from a robot");
-        assert!(
-            r.max_abs_v.unwrap() <= limits.0,
-            "{what}: {name} |v| {:?}",
-            r.max_abs_v
-        );
-        assert!(
-            r.max_abs_omega.unwrap() <= limits.1,
-            "{what}: {name} |ω| {:?}",
-            r.max_abs_omega
-        );
-    }
+    support::assert_safe_run(report, what, R_O, R_N);
     let l2 = report.lambda2_min.unwrap();
     assert!(
         l2 > 0.0,

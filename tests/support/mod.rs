@@ -1,7 +1,6 @@
 //! Shared test machinery: launching stacks, unique domains, waiting on
 //! conditions with deadlines (never sleeping for a fixed time).
 
-pub mod alloc;
 pub mod machine;
 
 use std::io::{BufRead, BufReader};
@@ -9,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use interfaces::runtime::{Domain, Mode, RealtimeSettings, Runtime, RuntimeConfig};
 
@@ -71,20 +70,7 @@ pub fn test_runtime(domain: &Domain, name: &str) -> Runtime {
     .unwrap()
 }
 
-/// Polls `condition` until it holds or `timeout` passes; the poll period is
-/// short, and the timeout is only a failure bound, never a waited-for time.
-pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if condition() {
-            return true;
-        }
-        if Instant::now() >= deadline {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
+pub use interfaces::testing::wait_until;
 
 /// A launched stack; stopped (SIGINT, then SIGKILL) when dropped.
 pub struct LaunchedStack {
@@ -228,4 +214,40 @@ pub fn pid_of(stack: &mut LaunchedStack, process: &str) -> i32 {
             rest.split(')').next()?.parse().ok()
         })
         .unwrap_or_else(|| panic!("no `{marker}N)` line: {:#?}", stack.log))
+}
+
+/// The safety every scenario's report must show, robot by robot: no collision,
+/// more than `obstacle_m` from every obstacle and `robot_m` from every other
+/// robot, and within the P3-AT's speed limits (robots/p3at.urdf). `what` names
+/// the run in the failure messages.
+pub fn assert_safe_run(
+    report: &echelon::report::Report,
+    what: &str,
+    obstacle_m: f64,
+    robot_m: f64,
+) {
+    let limits = (1.2 + 1e-9, 5.236 + 1e-6); // the P3-AT's, robots/p3at.urdf
+    for (name, r) in &report.robots {
+        assert_eq!(r.collisions, 0, "{what}: {name} collided");
+        let obstacle = r.min_obstacle_distance_m.unwrap();
+        let robot = r.min_robot_distance_m.unwrap();
+        assert!(
+            obstacle > obstacle_m,
+            "{what}: {name} came {obstacle:.3} m from an obstacle"
+        );
+        assert!(
+            robot > robot_m,
+            "{what}: {name} came {robot:.3} m from a robot"
+        );
+        assert!(
+            r.max_abs_v.unwrap() <= limits.0,
+            "{what}: {name} |v| {:?}",
+            r.max_abs_v
+        );
+        assert!(
+            r.max_abs_omega.unwrap() <= limits.1,
+            "{what}: {name} |ω| {:?}",
+            r.max_abs_omega
+        );
+    }
 }

@@ -5,114 +5,44 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, LeaderTrack, Reference};
-use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits};
-use interfaces::runtime::{
-    Domain, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
-};
+use interfaces::robot_model::{BodyVelocity, DiffDrive};
+use interfaces::runtime::alloc::{CountingAllocator, ThreadCounter, count_this_thread};
+use interfaces::runtime::{Domain, Placement};
+use interfaces::testing::{lockstep_runtime, robot, unique_domain, wait_until};
 use interfaces::topic::names;
 use reference::{CurvatureFit, Params, Slot};
 
-// --- allocation counting, opted in per thread ---------------------------------------
-
-struct Counting;
-static COUNTED: AtomicU64 = AtomicU64::new(0);
-thread_local! { static COUNT: Cell<bool> = const { Cell::new(false) }; }
-fn note() {
-    if COUNT.try_with(|c| c.get()).unwrap_or(false) {
-        COUNTED.fetch_add(1, Ordering::SeqCst);
-    }
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn alloc_zeroed(&self, l: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(p, l, n) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: CountingAllocator = CountingAllocator;
 
-// --- harness -------------------------------------------------------------------------
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-fn runtime(domain: &Domain, name: &str) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode: Mode::Lockstep,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
-fn robot(name: &str, track_m: f64) -> RobotInfo {
-    RobotInfo {
-        name: name.to_owned(),
-        drive: DiffDrive::new(track_m).unwrap(),
-        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
-        radius_m: 0.35,
-    }
-}
 const TIMEOUT: Duration = Duration::from_secs(10);
 const TS_NS: u64 = 33_333_333;
 
-fn wait_until(mut f: impl FnMut() -> bool) -> bool {
-    let end = Instant::now() + TIMEOUT;
-    while Instant::now() < end {
-        if f() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    false
-}
-
-/// The reference node of `placement` on a thread of its own (its allocations
-/// counted in `COUNTED` if `count`), and its shutdown handle.
+/// The reference node of `placement` on a thread of its own, its shutdown
+/// handle and the count of that thread's allocations.
 fn spawn_node(
     domain: &Domain,
     params: Params,
     placement: Placement,
-    count: bool,
 ) -> (
     std::thread::JoinHandle<interfaces::runtime::LoopExit>,
     interfaces::runtime::ShutdownHandle,
+    ThreadCounter,
 ) {
     let (tx, rx) = std::sync::mpsc::channel();
     let node_domain = domain.clone();
     let node = std::thread::spawn(move || {
-        let rt = runtime(&node_domain, "f1/reference");
-        tx.send(rt.shutdown_handle()).unwrap();
-        COUNT.with(|c| c.set(count));
+        let rt = lockstep_runtime(&node_domain, "f1/reference");
+        tx.send((rt.shutdown_handle(), count_this_thread()))
+            .unwrap();
         reference::node::run(&rt, &params, &placement).unwrap()
     });
-    (node, rx.recv().unwrap())
+    let (shutdown, counted) = rx.recv().unwrap();
+    (node, shutdown, counted)
 }
 
 /// A `{leader}/base` sample of these wheel speeds at `stamp_ns`.
@@ -151,13 +81,13 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
         half_width_m: 0.15,
         min_samples: 5,
     };
-    let (node, shutdown) = spawn_node(&domain.0, params, placement, true);
-    let rt = runtime(&domain.0, "driver");
+    let (node, shutdown, counted) = spawn_node(&domain.0, params, placement);
+    let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
     let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
     assert!(
-        wait_until(|| refs.port_counts().0 == 1),
+        wait_until(TIMEOUT, || refs.port_counts().0 == 1),
         "the node never opened its output"
     );
 
@@ -200,12 +130,12 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
                 .unwrap();
         }
         if k == 100 {
-            before = COUNTED.load(Ordering::SeqCst);
+            before = counted.allocations();
         }
         tracks.publish(&track).unwrap();
         let mut got: Option<Reference> = None;
         assert!(
-            wait_until(|| {
+            wait_until(TIMEOUT, || {
                 refs.for_each(|m| {
                     assert!(got.is_none(), "two references for one track");
                     got = Some(*m);
@@ -216,7 +146,7 @@ fn the_node_publishes_one_reference_per_track_from_the_leaders_speed() {
             "no reference for step {k}"
         );
         if k == steps - 1 {
-            after = COUNTED.load(Ordering::SeqCst);
+            after = counted.allocations();
         }
         let got = got.unwrap();
         assert_eq!(got.header.stamp_ns, t, "stamped like the track");
@@ -277,12 +207,12 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
         seed: 7,
     };
     let params: Params = toml::from_str("slot_along_m = 1.0\nslot_left_m = 0.0").unwrap();
-    let (node, shutdown) = spawn_node(&domain.0, params, placement, false);
-    let rt = runtime(&domain.0, "driver");
+    let (node, shutdown, _) = spawn_node(&domain.0, params, placement);
+    let rt = lockstep_runtime(&domain.0, "driver");
     let mut leader_base = rt.publish(&names::BASE.of("leader")).unwrap();
     let mut tracks = rt.publish(&names::LEADER_TRACK.of("f1")).unwrap();
     let refs = rt.subscribe(&names::REFERENCE.of("f1")).unwrap();
-    assert!(wait_until(|| refs.port_counts().0 == 1));
+    assert!(wait_until(TIMEOUT, || refs.port_counts().0 == 1));
     let wheels = drive.wheels_from_body(BodyVelocity {
         v_mps: 0.3,
         omega_radps: 0.0,
@@ -303,7 +233,7 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
         tracks.publish(&track).unwrap();
         let mut got = None;
         assert!(
-            wait_until(|| {
+            wait_until(TIMEOUT, || {
                 refs.for_each(|m| got = Some(*m)).unwrap();
                 got.is_some()
             }),
@@ -327,7 +257,7 @@ fn a_track_whose_newest_pose_is_old_gives_no_reference() {
 #[test]
 fn without_a_leader_the_node_refuses_to_start() {
     let domain = unique_domain("ref-noleader");
-    let rt = runtime(&domain.0, "f1/reference");
+    let rt = lockstep_runtime(&domain.0, "f1/reference");
     let placement = Placement {
         robot: robot("f1", 0.38),
         leader: None,
