@@ -10,6 +10,48 @@
 //! The steady-state loop does not allocate: ports are pre-allocated by iceoryx2
 //! at creation, and nothing here touches the heap after start-up (a test in
 //! `tests/` counts allocations to keep it that way).
+//!
+//! # Input synchronisation
+//!
+//! A stage's step is a function of one trigger and the inputs of the
+//! trigger's time. [`InputSync`] meets them, once, for every stage: a node
+//! declares its trigger topic ([`Trigger::Every`] message, or the newest of
+//! a wake) and per input an [`InputSpec`]; for each trigger stamped t the
+//! runtime observes t on the stack clock, meets every input in declaration
+//! order, and hands the node's step one [`Inputs`]: the trigger and, per
+//! input, the newest sample stamped at or before t with its age (t less its
+//! stamp, in stack time) and whether it is stale (older than its
+//! `max_age`). Samples stamped after t are held for the triggers they
+//! belong to; a stream input also lists every sample that came since the
+//! last trigger ([`Inputs::arrived`]). A trigger older than the one before
+//! means its source restarted: held samples after it are forgotten.
+//!
+//! What waits, and how long:
+//! - [`Policy::Newest`] inputs are never waited for: what has arrived is met.
+//! - [`Policy::AtStamp`] inputs (published for every trigger, stamped like
+//!   it) are waited for until one stamped t or later has arrived. In
+//!   lockstep for [`LOCKSTEP_INPUT_WAIT`] counted on awake time
+//!   ([`AwakeTimer`]: a stage stopped in the wait does not give up for it);
+//!   in real time until the input's `deadline` after t on the monotonic
+//!   clock (zero, the default: not at all), so a stage that stalled and
+//!   finds an old trigger waits for nothing.
+//! - [`Policy::Optional`] inputs wait as `AtStamp` while their topic has a
+//!   publisher, and are expected to be absent while it has none.
+//!
+//! A wait that runs out is not repeated: the input is met as it is (stale,
+//! or nothing) at this and every later trigger, without waiting, until it
+//! delivers again; then the next trigger simply runs with it, fresh
+//! ([`Inputs::waited_out`] says which inputs are in that state). So a
+//! stalled or dead publisher costs one wait, not one per trigger, and a
+//! healthy lockstep stack never runs out: its recording does not depend on
+//! scheduling.
+//!
+//! "Stale" is the same rule in both modes, on stamps: older than `max_age`
+//! at t. In lockstep an input of every step has age 0 unless its publisher
+//! fell behind or died; in real time ages also hold transport and
+//! scheduling. Whether a stale input stops the stage is the stage's rule.
+//! In real time a trigger silent for its deadline
+//! ([`InputSync::trigger_deadline`]) is reported as [`SyncEvent::Silent`].
 
 pub mod alloc;
 mod awake;
@@ -21,6 +63,7 @@ mod placement;
 mod ports;
 pub mod readiness;
 pub mod realtime;
+mod sync;
 
 use std::fmt::Debug;
 use std::sync::Arc;
@@ -36,6 +79,7 @@ pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};
 pub use placement::{Placement, RobotInfo};
 pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, StampWait, Subscription};
 pub use realtime::RealtimeSettings;
+pub use sync::{InputId, InputSpec, InputSync, Inputs, Policy, Sample, SyncEvent, Trigger};
 
 use crate::msg::{Message, SourceName};
 use crate::topic::TopicName;
