@@ -1,11 +1,11 @@
 //! The `reconstructor` process: `{r}/leader_estimate` + `{r}/base` → `{r}/leader_track`.
 //!
-//! Triggered by the estimate. The base samples are drained into [`Odometry`] on
-//! every wake (the base is an input too, so a lagging estimator cannot make the
-//! base queue overflow and lose motion); the estimate of stamp t_k takes the
-//! follower's motion up to t_k, steps the window, and the track goes out stamped
-//! t_k. In lockstep the base of t_k was published before the tick, so it is
-//! already queued when the estimate of t_k arrives.
+//! Triggered by the estimate, through the runtime's [`InputSync`]: the base
+//! is a stream input that also wakes the loop (so a lagging estimator cannot
+//! make its queue overflow and lose motion), met by stamp (in lockstep waited
+//! for); the estimate of stamp t_k feeds every base sample up to t_k into
+//! [`Odometry`], takes the follower's motion up to t_k, steps the window, and
+//! the track goes out stamped t_k.
 //!
 //! Stalls: base samples lost while this process (or the base's publisher) did
 //! not run are bridged by the base's odometry, so the track survives them
@@ -16,8 +16,11 @@
 //! delivers again, the kept window is re-expressed across the gap.
 
 use interfaces::msg::{Header, LeaderTrack};
+use std::time::Duration;
+
 use interfaces::runtime::{
-    Flow, LoopError, LoopExit, LoopSpec, Placement, Runtime, RuntimeError, Wake,
+    Flow, InputSpec, InputSync, LoopError, LoopExit, Placement, Runtime, RuntimeError, SyncEvent,
+    Trigger,
 };
 use interfaces::topic::names;
 
@@ -43,8 +46,9 @@ enum BaseKnown {
     Unknown,
 }
 
-/// The trigger's index in the loop spec (the base is input 1).
-const ESTIMATE: usize = 0;
+/// Base samples held ahead of the estimate: the base topic's largest queue,
+/// about 2 s of a 30 Hz base.
+const BASE_HELD: usize = 64;
 
 /// Runs the reconstructor for `placement.robot` until a signal or shutdown.
 pub fn run(
@@ -54,8 +58,18 @@ pub fn run(
 ) -> Result<LoopExit, ReconstructorError> {
     params.validate()?;
     let robot = placement.robot.name.as_str();
-    let estimates = rt.subscribe(&names::LEADER_ESTIMATE.of(robot))?;
-    let base = rt.subscribe(&names::BASE.of(robot))?;
+    // The base wakes the loop too, so a lagging estimator cannot make its
+    // queue overflow and lose motion; in lockstep the base of t_k is waited
+    // for by stamp.
+    let mut sync = InputSync::new(rt, &names::LEADER_ESTIMATE.of(robot), Trigger::Every)?;
+    let base = sync.input(
+        rt,
+        &names::BASE.of(robot),
+        InputSpec::at_stamp(Duration::from_nanos(params.max_odometry_gap_ns()))
+            .stream()
+            .woken()
+            .held(BASE_HELD),
+    )?;
     let mut output = rt.publish(&names::LEADER_TRACK.of(robot))?;
 
     // Everything the loop touches is allocated here.
@@ -73,94 +87,71 @@ pub fn run(
         params.window_poses,
         params.min_spacing_m
     );
-    let lockstep = rt.mode() == interfaces::runtime::Mode::Lockstep;
-    let spec = LoopSpec::new()
-        .input(estimates.listener())
-        .input(base.listener());
-    let exit = rt
-        .run_loop(spec, |wake| {
-            base.for_each(|b| {
+    let exit = sync
+        .run(rt, |event| {
+            let SyncEvent::Step(inputs) = event else {
+                return Ok(Flow::Continue);
+            };
+            for b in inputs.arrived(base) {
                 odometry.push(b);
-            })?;
-            if wake != Wake::Input(ESTIMATE) {
+            }
+            let estimate = inputs.trigger();
+            let stamp = inputs.stamp_ns();
+            if last_stamp.is_some_and(|last| stamp <= last) {
+                skipped_stamps += 1;
+                if skipped_stamps == 1 {
+                    tracing::warn!(
+                        "leader estimate stamped {stamp} ns is not newer than the last ({} ns): skipped",
+                        last_stamp.unwrap_or(0)
+                    );
+                }
                 return Ok(Flow::Continue);
             }
-            let mut failure = None;
-            estimates.for_each(|estimate| {
-                let stamp = estimate.header.stamp_ns;
-                if lockstep && odometry.newest_stamp().is_none_or(|s| s < stamp) {
-                    // In lockstep the base of this tick exists (sent before the
-                    // tick): wait for it by stamp, so the track never depends
-                    // on scheduling.
-                    if let Err(e) = base.drain_until_stamp(stamp, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |b| {
-                        odometry.push(b);
-                    }) {
-                        failure = Some(e);
-                    }
-                }
-                if last_stamp.is_some_and(|last| stamp <= last) {
-                    skipped_stamps += 1;
-                    if skipped_stamps == 1 {
-                        tracing::warn!(
-                            "leader estimate stamped {stamp} ns is not newer than the last ({} ns): skipped",
-                            last_stamp.unwrap_or(0)
-                        );
-                    }
-                    return;
-                }
-                last_stamp = Some(stamp);
-                let bridged = odometry.bridged();
-                let motion = odometry.take_until(stamp);
-                // Logged on transitions only (a silent base would otherwise warn
-                // every tick); the start, with nothing to clear, is no transition.
-                match (motion, base_state) {
-                    (Motion::Late, BaseKnown::Yes) => {
-                        tracing::warn!(
-                            "{robot}/base is silent at t = {stamp} ns (nothing for {} ms): no track until it delivers; the leader track is kept",
-                            params.max_odometry_gap_ms
-                        );
-                    }
-                    (Motion::Known(_), BaseKnown::Late | BaseKnown::Unknown) => {
-                        tracing::info!("{robot}/base is back: the leader track is re-expressed again");
-                    }
-                    _ => {}
-                }
-                if odometry.bridged() > bridged {
-                    tracing::info!(
-                        "{robot}/base: a gap of more than {} ms bridged with its odometry: the leader track is kept",
+            last_stamp = Some(stamp);
+            let bridged = odometry.bridged();
+            let motion = odometry.take_until(stamp);
+            // Logged on transitions only (a silent base would otherwise warn
+            // every tick); the start, with nothing to clear, is no transition.
+            match (motion, base_state) {
+                (Motion::Late, BaseKnown::Yes) => {
+                    tracing::warn!(
+                        "{robot}/base is silent at t = {stamp} ns (nothing for {} ms): no track until it delivers; the leader track is kept",
                         params.max_odometry_gap_ms
                     );
                 }
-                base_state = match motion {
-                    Motion::Known(_) => BaseKnown::Yes,
-                    Motion::Late => BaseKnown::Late,
-                    Motion::Unknown => base_state,
-                };
-                if motion == Motion::Late {
-                    message.clear();
-                    message.header = Header::new(stamp);
-                    if let Err(e) = output.publish(&message) {
-                        failure = Some(e);
-                    }
-                    return;
+                (Motion::Known(_), BaseKnown::Late | BaseKnown::Unknown) => {
+                    tracing::info!("{robot}/base is back: the leader track is re-expressed again");
                 }
-                let pose = estimate.is_valid().then_some(&estimate.pose);
-                let outcome = window.step(stamp, motion.known().as_ref(), pose);
-                if motion == Motion::Unknown && outcome.cleared {
-                    base_state = BaseKnown::Unknown;
-                    tracing::warn!(
-                        "{robot}/base: the follower's motion up to t = {stamp} ns is unknown (a gap its odometry does not bridge): leader track cleared"
-                    );
-                }
-                window.fill_message(stamp, &mut message);
-                if let Err(e) = output.publish(&message) {
-                    failure = Some(e);
-                }
-            })?;
-            match failure {
-                Some(e) => Err(e),
-                None => Ok(Flow::Continue),
+                _ => {}
             }
+            if odometry.bridged() > bridged {
+                tracing::info!(
+                    "{robot}/base: a gap of more than {} ms bridged with its odometry: the leader track is kept",
+                    params.max_odometry_gap_ms
+                );
+            }
+            base_state = match motion {
+                Motion::Known(_) => BaseKnown::Yes,
+                Motion::Late => BaseKnown::Late,
+                Motion::Unknown => base_state,
+            };
+            if motion == Motion::Late {
+                message.clear();
+                message.header = Header::new(stamp);
+                output.publish(&message)?;
+                return Ok(Flow::Continue);
+            }
+            let pose = estimate.is_valid().then_some(&estimate.pose);
+            let outcome = window.step(stamp, motion.known().as_ref(), pose);
+            if motion == Motion::Unknown && outcome.cleared {
+                base_state = BaseKnown::Unknown;
+                tracing::warn!(
+                    "{robot}/base: the follower's motion up to t = {stamp} ns is unknown (a gap its odometry does not bridge): leader track cleared"
+                );
+            }
+            window.fill_message(stamp, &mut message);
+            output.publish(&message)?;
+            Ok(Flow::Continue)
         })
         .map_err(|e| match e {
             LoopError::Runtime(e) | LoopError::Node(e) => ReconstructorError::Runtime(e),

@@ -264,77 +264,6 @@ fn distance(a: &Pose2, b: &Pose2) -> f64 {
 }
 
 // ---------------------------------------------------------------------------------------
-// The leader's speed at a stamp
-// ---------------------------------------------------------------------------------------
-
-/// How many `{leader}/base` samples newer than the last track can wait.
-const AHEAD: usize = 32;
-
-/// v_l at a track's stamp: the newest `{leader}/base` sample not newer than the
-/// stamp (DESIGN §3). Samples newer than the track wait for the next one (in real
-/// time the leader's base of the next tick can arrive first); if more than
-/// `AHEAD` (32) wait, the oldest of them become the current one.
-#[derive(Debug, Clone)]
-pub struct LeaderSpeed {
-    current: Option<(u64, f64)>,
-    ring: [(u64, f64); AHEAD],
-    head: usize,
-    len: usize,
-}
-
-impl Default for LeaderSpeed {
-    fn default() -> Self {
-        Self {
-            current: None,
-            ring: [(0, 0.0); AHEAD],
-            head: 0,
-            len: 0,
-        }
-    }
-}
-
-impl LeaderSpeed {
-    /// Adds a sample of the leader's forward speed (m/s) stamped `stamp_ns`; one not
-    /// newer than the newest is ignored (false).
-    pub fn push(&mut self, stamp_ns: u64, v_mps: f64) -> bool {
-        let newest = match self.len {
-            0 => self.current.map(|(s, _)| s),
-            n => Some(self.ring[(self.head + n - 1) % AHEAD].0),
-        };
-        if newest.is_some_and(|s| stamp_ns <= s) || !v_mps.is_finite() {
-            return false;
-        }
-        if self.len == AHEAD {
-            self.current = Some(self.ring[self.head]);
-            self.head = (self.head + 1) % AHEAD;
-            self.len -= 1;
-        }
-        self.ring[(self.head + self.len) % AHEAD] = (stamp_ns, v_mps);
-        self.len += 1;
-        true
-    }
-
-    /// The stamp of the newest sample received.
-    pub fn newest_stamp(&self) -> Option<u64> {
-        match self.len {
-            0 => self.current.map(|(s, _)| s),
-            n => Some(self.ring[(self.head + n - 1) % AHEAD].0),
-        }
-    }
-
-    /// The newest sample stamped ≤ `stamp_ns` as `(stamp, v_l)`, `None` if there is
-    /// none that old. Consumes the samples up to `stamp_ns` (track stamps increase).
-    pub fn at(&mut self, stamp_ns: u64) -> Option<(u64, f64)> {
-        while self.len > 0 && self.ring[self.head].0 <= stamp_ns {
-            self.current = Some(self.ring[self.head]);
-            self.head = (self.head + 1) % AHEAD;
-            self.len -= 1;
-        }
-        self.current.filter(|(s, _)| *s <= stamp_ns)
-    }
-}
-
-// ---------------------------------------------------------------------------------------
 // Parameters
 // ---------------------------------------------------------------------------------------
 
@@ -761,28 +690,6 @@ mod tests {
             .unwrap();
             assert_near(got.pose.x, 1.99 + shift + 0.001, 1e-12, "x");
         }
-    }
-
-    #[test]
-    fn leader_speed_is_the_newest_sample_not_newer_than_the_stamp() {
-        let mut s = LeaderSpeed::default();
-        assert_eq!(s.at(100), None);
-        assert!(s.push(100, 0.1));
-        assert!(s.push(200, 0.2));
-        assert!(!s.push(200, 0.9), "not newer");
-        assert!(!s.push(300, f64::NAN));
-        assert!(s.push(300, 0.3));
-        assert_eq!(s.at(50), None, "all newer");
-        assert_eq!(s.at(250), Some((200, 0.2)));
-        assert_eq!(s.at(260), Some((200, 0.2)), "kept as the current one");
-        assert_eq!(s.at(1_000), Some((300, 0.3)), "stale: the last one");
-        // A long backlog of newer samples: the oldest become current.
-        let mut s = LeaderSpeed::default();
-        for k in 1..=100u64 {
-            s.push(k, k as f64);
-        }
-        assert_eq!(s.at(100), Some((100, 100.0)));
-        assert_eq!(s.at(1_000), Some((100, 100.0)));
     }
 
     #[test]
