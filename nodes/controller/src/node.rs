@@ -22,19 +22,18 @@
 //! at each deadline. Every subscriber is opened before the `{r}/cmd` publisher: the
 //! lockstep simulator starts stepping when it sees that publisher.
 //!
-//! Inputs are sampled at the trigger as the newest message not newer than t_k
-//! (DESIGN §3); one newer message is held back for a later tick.
+//! Inputs are met by the runtime's [`InputSync`]: the newest message not newer
+//! than t_k (DESIGN §3), newer ones held for a later tick, and in lockstep
+//! each input of the tick waited for by stamp (the detection, not due every
+//! tick, never is).
 
 use std::time::Duration;
 
-use interfaces::msg::{
-    BaseCommand, BaseState, ControlStatus, FormationReference, Header, LaserScan, LeaderDetection,
-    LocalisationPose, Message, RelativePoseEstimate, StopReason, Strategy, Tick,
-};
+use interfaces::msg::{BaseCommand, ControlStatus, Header, StopReason, Strategy, Tick};
 use interfaces::robot_model::{BodyVelocity, VelocityLimits};
 use interfaces::runtime::{
-    Flow, LoopError, LoopExit, LoopSpec, Mode, Placement, Publication, Runtime, RuntimeError,
-    Subscription, Wake, age_ns,
+    Flow, InputSpec, InputSync, Inputs, LoopError, LoopExit, Mode, Placement, Publication, Runtime,
+    RuntimeError, SyncEvent, Trigger,
 };
 use interfaces::topic::names;
 
@@ -155,58 +154,6 @@ impl Outputs {
     }
 }
 
-/// One input sampled at the ticks: the newest message not newer than the tick, and
-/// the newest newer one held back (real time: it may arrive before its tick).
-struct Sampler<T> {
-    current: Option<T>,
-    pending: Option<T>,
-}
-
-impl<T: Message + std::fmt::Debug> Sampler<T> {
-    fn new() -> Self {
-        Self {
-            current: None,
-            pending: None,
-        }
-    }
-
-    fn offer(&mut self, m: &T, t_ns: u64) {
-        let stamp = m.header().stamp_ns;
-        let newer = |slot: &Option<T>| slot.as_ref().is_none_or(|c| stamp >= c.header().stamp_ns);
-        if stamp <= t_ns {
-            if newer(&self.current) {
-                self.current = Some(*m);
-            }
-        } else if newer(&self.pending) {
-            self.pending = Some(*m);
-        }
-    }
-
-    /// Drains `sub` and returns the sample for tick `t_ns`, if any. In
-    /// lockstep, an input of this very tick that has not been delivered yet is
-    /// waited for (bounded), so the command never depends on scheduling.
-    fn sample(
-        &mut self,
-        sub: &Subscription<T>,
-        t_ns: u64,
-        lockstep: bool,
-    ) -> Result<Option<&T>, RuntimeError> {
-        if let Some(p) = self.pending.take() {
-            self.offer(&p, t_ns);
-        }
-        sub.for_each(|m| self.offer(m, t_ns))?;
-        let have_tick = |c: &Option<T>, p: &Option<T>| {
-            c.as_ref().is_some_and(|m| m.header().stamp_ns >= t_ns) || p.is_some()
-        };
-        if lockstep && !have_tick(&self.current, &self.pending) {
-            let _ = sub.drain_until_stamp(t_ns, interfaces::runtime::LOCKSTEP_INPUT_WAIT, |m| {
-                self.offer(m, t_ns)
-            })?;
-        }
-        Ok(self.current.as_ref())
-    }
-}
-
 /// The radius around the leader within which laser points are the leader, not
 /// obstacles: its own radius (it is the robot being masked), plus the margin.
 fn leader_mask_radius(placement: &Placement, margin_m: f64) -> f64 {
@@ -221,11 +168,6 @@ fn loop_error(e: LoopError<RuntimeError>) -> ControllerError {
     match e {
         LoopError::Runtime(e) | LoopError::Node(e) => ControllerError::Runtime(e),
     }
-}
-
-/// `stamp` is usable at `now`: present and at most `timeout_ns` old.
-fn fresh(now_ns: u64, stamp_ns: Option<u64>, timeout_ns: u64) -> bool {
-    stamp_ns.is_some_and(|s| age_ns(now_ns, s) <= timeout_ns)
 }
 
 fn finite(v: BodyVelocity) -> bool {
@@ -255,115 +197,104 @@ fn run_flexible(
     let config = fp.config()?;
     let mut controller = FlexibleController::new(config);
     let robot = placement.robot.name.as_str();
-    let reference = rt.subscribe(&names::REFERENCE.of(robot))?;
-    let estimate = rt.subscribe(&names::LEADER_ESTIMATE.of(robot))?;
-    let scan = rt.subscribe(&names::SCAN.of(robot))?;
-    let base = rt.subscribe(&names::BASE.of(robot))?;
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let timeout_ns = timeout.as_nanos() as u64;
+    let mut sync =
+        InputSync::new(rt, &names::REFERENCE.of(robot), Trigger::Newest)?.trigger_deadline(timeout);
+    let base = sync.input(rt, &names::BASE.of(robot), InputSpec::at_stamp(timeout))?;
+    let estimate = sync.input(
+        rt,
+        &names::LEADER_ESTIMATE.of(robot),
+        InputSpec::at_stamp(timeout),
+    )?;
+    let scan = sync.input(rt, &names::SCAN.of(robot), InputSpec::at_stamp(timeout))?;
     let mut out = Outputs::open(rt, placement, Strategy::Flexible)?;
     rt.ready();
 
-    let timeout = Duration::from_secs_f64(params.input_timeout_s);
-    let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
     let mask_radius = leader_mask_radius(placement, fp.mask_margin_m);
-    let mut base_in: Sampler<BaseState> = Sampler::new();
-    let mut estimate_in: Sampler<RelativePoseEstimate> = Sampler::new();
-    // Scans are 6 KB: sampled in a buffer allocated once.
-    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
     tracing::info!(
         "flexible controller for {robot}: triggered by {}, stop after {} s of stale input",
-        reference.topic(),
+        sync.trigger_topic(),
         params.input_timeout_s
     );
 
-    let lockstep = rt.mode() == Mode::Lockstep;
-    let spec = LoopSpec::new().input_with_deadline(reference.listener(), timeout);
-    let exit = rt
-        .run_loop(spec, |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    let Some(r) = reference.latest()? else {
-                        return Ok(Flow::Continue);
-                    };
-                    let t = r.header.stamp_ns;
-                    rt.clock().observe(t);
-                    let b = base_in.sample(&base, t, lockstep)?.copied();
-                    let e = estimate_in.sample(&estimate, t, lockstep)?.copied();
-                    let mut status = out.status(t);
-                    let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-                        && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns)
-                        && fresh(t, e.map(|e| e.header.stamp_ns), timeout_ns);
-                    let scan_now = scan_in.sample(&scan, t, lockstep)?;
-                    let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-                    let (Some(b), Some(e), Some(scan_now), true) =
-                        (b, e, scan_now, inputs_fresh && scan_fresh)
-                    else {
-                        controller.reset();
-                        out.stop(t, StopReason::InputDeadlineMissed, status)?;
-                        return Ok(Flow::Continue);
-                    };
-                    // The leader, as far as the estimate of this tick knows it; its
-                    // laser points are not obstacles.
-                    let leader =
-                        (e.is_valid() && e.pose.is_finite()).then_some([e.pose.x, e.pose.y]);
-                    let mask = [Mask {
-                        center: leader.unwrap_or([0.0, 0.0]),
-                        radius_m: mask_radius,
-                    }];
-                    let masks = if leader.is_some() { &mask[..] } else { &[] };
-                    let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, masks);
-                    status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
-                    if b.estop() {
-                        controller.reset();
-                        out.stop(t, StopReason::EmergencyStop, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    let leader_slot = [leader.unwrap_or([0.0, 0.0])];
-                    let neighbours = if leader.is_some() {
-                        &leader_slot[..]
-                    } else {
-                        &[]
-                    };
-                    let constraints =
-                        controller.constraints(obstacle.map(|o| o.position), neighbours);
-                    status.set_constraints(Some((constraints.g, constraints.w)));
-                    status.set_region(constraints.zone().region());
-                    if !r.is_valid() {
-                        controller.reset();
-                        out.stop(t, StopReason::NoReference, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    let input = ReferenceInput {
-                        pose: r.pose,
-                        v_mps: r.v_mps,
-                        omega_radps: r.omega_radps,
-                    };
-                    let inputs_finite = r.pose.is_finite()
-                        && r.v_mps.is_finite()
-                        && r.omega_radps.is_finite()
-                        && b.odom.is_finite();
-                    if !inputs_finite {
-                        controller.reset();
-                        out.stop(t, StopReason::NonFinite, status)?;
-                        return Ok(Flow::Continue);
-                    }
-                    let step = controller.step(t, &input, b.odom, constraints);
-                    if step.law == Law::Stop {
-                        out.stop(t, StopReason::Infeasible, status)?;
-                    } else if !finite(step.velocity) {
-                        controller.reset();
-                        out.stop(t, StopReason::NonFinite, status)?;
-                    } else {
-                        out.send(t, step.velocity, status)?;
-                    }
-                }
-                Wake::DeadlineMissed(_) => {
+    let exit = sync
+        .run(rt, |event| {
+            let inputs = match event {
+                SyncEvent::Step(inputs) => inputs,
+                SyncEvent::Silent => {
                     // Real time only: the reference went silent.
                     controller.reset();
-                    let now = rt.now_ns();
-                    out.stop(now, StopReason::InputDeadlineMissed, out.status(now))?;
+                    out.stop_silent(rt)?;
+                    return Ok(Flow::Continue);
                 }
-                Wake::Interval => {}
+            };
+            let r = inputs.trigger();
+            let t = inputs.stamp_ns();
+            let mut status = out.status(t);
+            let trigger_fresh = inputs.trigger_age_ns() <= timeout_ns;
+            let (Some(b), Some(e), Some(scan_now), true) = (
+                inputs.fresh(base),
+                inputs.fresh(estimate),
+                inputs.fresh(scan),
+                trigger_fresh,
+            ) else {
+                controller.reset();
+                out.stop(t, StopReason::InputDeadlineMissed, status)?;
+                return Ok(Flow::Continue);
+            };
+            // The leader, as far as the estimate of this tick knows it; its
+            // laser points are not obstacles.
+            let leader = (e.is_valid() && e.pose.is_finite()).then_some([e.pose.x, e.pose.y]);
+            let mask = [Mask {
+                center: leader.unwrap_or([0.0, 0.0]),
+                radius_m: mask_radius,
+            }];
+            let masks = if leader.is_some() { &mask[..] } else { &[] };
+            let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, masks);
+            status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
+            if b.estop() {
+                controller.reset();
+                out.stop(t, StopReason::EmergencyStop, status)?;
+                return Ok(Flow::Continue);
+            }
+            let leader_slot = [leader.unwrap_or([0.0, 0.0])];
+            let neighbours = if leader.is_some() {
+                &leader_slot[..]
+            } else {
+                &[]
+            };
+            let constraints = controller.constraints(obstacle.map(|o| o.position), neighbours);
+            status.set_constraints(Some((constraints.g, constraints.w)));
+            status.set_region(constraints.zone().region());
+            if !r.is_valid() {
+                controller.reset();
+                out.stop(t, StopReason::NoReference, status)?;
+                return Ok(Flow::Continue);
+            }
+            let input = ReferenceInput {
+                pose: r.pose,
+                v_mps: r.v_mps,
+                omega_radps: r.omega_radps,
+            };
+            let inputs_finite = r.pose.is_finite()
+                && r.v_mps.is_finite()
+                && r.omega_radps.is_finite()
+                && b.odom.is_finite();
+            if !inputs_finite {
+                controller.reset();
+                out.stop(t, StopReason::NonFinite, status)?;
+                return Ok(Flow::Continue);
+            }
+            let step = controller.step(t, &input, b.odom, constraints);
+            if step.law == Law::Stop {
+                out.stop(t, StopReason::Infeasible, status)?;
+            } else if !finite(step.velocity) {
+                controller.reset();
+                out.stop(t, StopReason::NonFinite, status)?;
+            } else {
+                out.send(t, step.velocity, status)?;
             }
             Ok::<_, RuntimeError>(Flow::Continue)
         })
@@ -372,33 +303,39 @@ fn run_flexible(
     Ok(exit)
 }
 
-/// Runs `on_tick` for every `sim/clock` tick (its time observed first), with Ts
-/// of the tick ([`tick_dt_s`]), until a signal or shutdown; in real time a silent
-/// clock stops the robot at each deadline, and a last stop is sent on the way out
-/// (the `path`, `leader_follower` and `virtual_structure` strategies).
+/// The synchroniser of the clock-triggered strategies (`path`,
+/// `leader_follower`, `virtual_structure`): the newest `sim/clock` tick of a
+/// wake, silent after `timeout` in real time.
+fn clock_sync(rt: &Runtime, timeout: Duration) -> Result<InputSync<Tick>, RuntimeError> {
+    Ok(InputSync::new(rt, &names::CLOCK.name(), Trigger::Newest)?.trigger_deadline(timeout))
+}
+
+/// Runs `on_tick` for every tick `sync` hands over, with Ts of the tick
+/// ([`tick_dt_s`]), until a signal or shutdown; in real time a silent clock
+/// stops the robot at each deadline, and a last stop is sent on the way out.
 fn on_clock_ticks(
     rt: &Runtime,
-    clock: &Subscription<Tick>,
+    mut sync: InputSync<Tick>,
     timeout: Duration,
     out: &mut Outputs,
-    mut on_tick: impl FnMut(&mut Outputs, Tick, f64) -> Result<(), RuntimeError>,
+    mut on_tick: impl FnMut(&mut Outputs, &Inputs<'_, Tick>, f64) -> Result<(), RuntimeError>,
 ) -> Result<LoopExit, ControllerError> {
+    let timeout_ns = timeout.as_nanos() as u64;
     let mut last_tick_ns: Option<u64> = None;
-    let spec = LoopSpec::new().input_with_deadline(clock.listener(), timeout);
-    let exit = rt
-        .run_loop(spec, |wake| {
-            match wake {
-                Wake::Input(_) => {
-                    if let Some(tick) = clock.latest()? {
-                        let t = tick.header.stamp_ns;
-                        rt.clock().observe(t);
-                        let dt_s = tick_dt_s(tick.period_ns, t, last_tick_ns);
-                        last_tick_ns = Some(t);
-                        on_tick(out, tick, dt_s)?;
+    let exit = sync
+        .run(rt, |event| {
+            match event {
+                SyncEvent::Step(inputs) => {
+                    let t = inputs.stamp_ns();
+                    let dt_s = tick_dt_s(inputs.trigger().period_ns, t, last_tick_ns);
+                    last_tick_ns = Some(t);
+                    if inputs.trigger_age_ns() > timeout_ns {
+                        out.stop(t, StopReason::InputDeadlineMissed, out.status(t))?;
+                    } else {
+                        on_tick(out, inputs, dt_s)?;
                     }
                 }
-                Wake::DeadlineMissed(_) => out.stop_silent(rt)?,
-                Wake::Interval => {}
+                SyncEvent::Silent => out.stop_silent(rt)?,
             }
             Ok::<_, RuntimeError>(Flow::Continue)
         })
@@ -425,22 +362,22 @@ fn run_leader_follower(
     let config = lp.config()?;
     let mut follower = LeaderFollower::new(config);
     let robot = placement.robot.name.as_str();
-    let clock = rt.subscribe(&names::CLOCK.name())?;
-    let base = rt.subscribe(&names::BASE.of(robot))?;
-    let scan = rt.subscribe(&names::SCAN.of(robot))?;
-    let detection = rt.subscribe(&names::LEADER_DETECTION.of(robot))?;
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let mut sync = clock_sync(rt, timeout)?;
+    let base = sync.input(rt, &names::BASE.of(robot), InputSpec::at_stamp(timeout))?;
+    // Not waited for: a camera frame is not due every tick, and the
+    // simulator publishes it before the tick in lockstep.
+    let detection = sync.input(
+        rt,
+        &names::LEADER_DETECTION.of(robot),
+        InputSpec::newest(timeout),
+    )?;
+    let scan = sync.input(rt, &names::SCAN.of(robot), InputSpec::at_stamp(timeout))?;
     let mut out = Outputs::open(rt, placement, Strategy::LeaderFollower)?;
     rt.ready();
 
-    let timeout = Duration::from_secs_f64(params.input_timeout_s);
-    let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
     let mask_radius = leader_mask_radius(placement, lp.mask_margin_m);
-    let mut base_in: Sampler<BaseState> = Sampler::new();
-    let mut detection_in: Sampler<LeaderDetection> = Sampler::new();
-    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
-    // The stamp of the newest detection handed to the law: each is used once.
-    let mut used_detection_ns: Option<u64> = None;
     let mut phase = Phase::Waiting;
     if let Some(c) = lp.conditions() {
         for line in c.lines() {
@@ -454,19 +391,10 @@ fn run_leader_follower(
         params.input_timeout_s
     );
 
-    let lockstep = rt.mode() == Mode::Lockstep;
-    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, dt_s| {
-        let t = tick.header.stamp_ns;
-        let b = base_in.sample(&base, t, lockstep)?.copied();
-        // Not waited for: a camera frame is not due every tick, and the
-        // simulator publishes it before the tick in lockstep.
-        let d = detection_in.sample(&detection, t, false)?.copied();
+    on_clock_ticks(rt, sync, timeout, &mut out, |out, inputs, dt_s| {
+        let t = inputs.stamp_ns();
         let mut status = out.status(t);
-        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-            && fresh(t, b.map(|b| b.header.stamp_ns), timeout_ns);
-        let scan_now = scan_in.sample(&scan, t, lockstep)?;
-        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-        let (Some(b), Some(scan_now), true) = (b, scan_now, inputs_fresh && scan_fresh) else {
+        let (Some(b), Some(scan_now)) = (inputs.fresh(base), inputs.fresh(scan)) else {
             out.stop(t, StopReason::InputDeadlineMissed, status)?;
             return Ok(());
         };
@@ -478,16 +406,12 @@ fn run_leader_follower(
             out.stop(t, StopReason::EmergencyStop, status)?;
             return Ok(());
         }
-        // A new detection of the leader, fresh, with range and bearing.
-        let seen = d.and_then(|d| {
-            let stamp = d.header.stamp_ns;
-            let new = used_detection_ns.is_none_or(|u| stamp > u);
-            if !(new && fresh(t, Some(stamp), timeout_ns)) {
-                return None;
-            }
-            used_detection_ns = Some(stamp);
-            Some((d.range_m()?, d.bearing_rad()?))
-        });
+        // A new detection of the leader, fresh, with range and bearing:
+        // each is used once.
+        let seen = inputs
+            .sample(detection)
+            .filter(|d| d.new && !d.stale)
+            .and_then(|d| Some((d.msg.range_m()?, d.msg.bearing_rad()?)));
         // The leader's laser points are not obstacles while it is tracked
         // (where it was last seen, carried by odometry).
         let leader = follower.leader_body(&b.odom);
@@ -536,18 +460,15 @@ fn run_path(
     let pp = params.path.clone().ok_or(ParamsError::MissingPath)?;
     let mut follower = pp.follower()?;
     let robot = placement.robot.name.as_str();
-    let clock = rt.subscribe(&names::CLOCK.name())?;
-    let pose = rt.subscribe(&names::POSE.of(robot))?;
-    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let mut sync = clock_sync(rt, timeout)?;
+    let pose = sync.input(rt, &names::POSE.of(robot), InputSpec::at_stamp(timeout))?;
+    let scan = sync.input(rt, &names::SCAN.of(robot), InputSpec::at_stamp(timeout))?;
     let mut out = Outputs::open(rt, placement, Strategy::Path)?;
     rt.ready();
 
-    let timeout = Duration::from_secs_f64(params.input_timeout_s);
-    let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
     let omega_max = placement.robot.limits.omega_max_radps;
-    let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
-    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
     tracing::info!(
         "path controller for {robot}: {:.1} m at {} m/s through {} waypoints",
         follower.path().length(),
@@ -555,16 +476,10 @@ fn run_path(
         pp.waypoints.len()
     );
 
-    let lockstep = rt.mode() == Mode::Lockstep;
-    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, dt_s| {
-        let t = tick.header.stamp_ns;
-        let p = pose_in.sample(&pose, t, lockstep)?.copied();
+    on_clock_ticks(rt, sync, timeout, &mut out, |out, inputs, dt_s| {
+        let t = inputs.stamp_ns();
         let mut status = out.status(t);
-        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-            && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns);
-        let scan_now = scan_in.sample(&scan, t, lockstep)?;
-        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-        let (Some(p), Some(scan_now), true) = (p, scan_now, inputs_fresh && scan_fresh) else {
+        let (Some(p), Some(scan_now)) = (inputs.fresh(pose), inputs.fresh(scan)) else {
             out.stop(t, StopReason::InputDeadlineMissed, status)?;
             return Ok(());
         };
@@ -602,38 +517,43 @@ fn run_virtual_structure(
         reason: format!("{robot}, the robot of this controller, has no slot"),
     })?;
     let slot = formation.slots[me];
-    let clock = rt.subscribe(&names::CLOCK.name())?;
-    let pose = rt.subscribe(&names::POSE.of(robot))?;
-    let reference = rt.subscribe(&names::FLEET_REFERENCE.name())?;
-    let scan = rt.subscribe(&names::SCAN.of(robot))?;
+    let timeout = Duration::from_secs_f64(params.input_timeout_s);
+    let mut sync = clock_sync(rt, timeout)?;
+    let pose = sync.input(rt, &names::POSE.of(robot), InputSpec::at_stamp(timeout))?;
+    let reference = sync.input(
+        rt,
+        &names::FLEET_REFERENCE.name(),
+        InputSpec::at_stamp(timeout),
+    )?;
     // The other robots of the formation, in name order, with whether they are
-    // desired links of this one.
+    // desired links of this one. One without a running controller (no
+    // publisher) is not waited for: it is simply stale.
     let others: Vec<(usize, bool)> = (0..formation.robots.len())
         .filter(|&j| j != me)
         .map(|j| (j, formation.linked(me, j)))
         .collect();
     let mut fleet_in = Vec::with_capacity(others.len());
     for &(j, _) in &others {
-        fleet_in.push(rt.subscribe(&names::FLEET_POSE.of(&formation.robots[j]))?);
+        fleet_in.push(sync.input(
+            rt,
+            &names::FLEET_POSE.of(&formation.robots[j]),
+            InputSpec::optional(timeout),
+        )?);
     }
-    let mut fleet_out = rt.publish(&names::FLEET_POSE.of(robot))?;
+    let scan = sync.input(rt, &names::SCAN.of(robot), InputSpec::at_stamp(timeout))?;
+    // Our pose for the neighbours as soon as it is met (each pose once),
+    // before theirs are waited for, so that in lockstep no two controllers
+    // wait on each other.
+    sync.forward(pose, rt.publish(&names::FLEET_POSE.of(robot))?);
     let mut out = Outputs::open(rt, placement, Strategy::VirtualStructure)?;
     rt.ready();
 
-    let timeout = Duration::from_secs_f64(params.input_timeout_s);
-    let timeout_ns = timeout.as_nanos() as u64;
     let mount = mount_from_params(params.laser_mount);
     // Every robot of the formation is taken to be as big as this one (the thesis's
     // robots are all alike, §3.1).
     let mask_radius = placement.robot.radius_m + vp.mask_margin_m;
-    let mut pose_in: Sampler<LocalisationPose> = Sampler::new();
-    let mut reference_in: Sampler<FormationReference> = Sampler::new();
-    let mut neighbours_in: Vec<Sampler<LocalisationPose>> =
-        others.iter().map(|_| Sampler::new()).collect();
     let mut neighbours: Vec<Neighbour> = Vec::with_capacity(others.len());
     let mut masks: Vec<Mask> = Vec::with_capacity(others.len());
-    let mut scan_in: Box<Sampler<LaserScan>> = Box::new(Sampler::new());
-    let mut last_published_ns: Option<u64> = None;
     tracing::info!(
         "virtual-structure controller for {robot}: slot [{:.2}, {:.2}] m, links to {:?}{}",
         slot[0],
@@ -650,48 +570,29 @@ fn run_virtual_structure(
         }
     );
 
-    let lockstep = rt.mode() == Mode::Lockstep;
-    on_clock_ticks(rt, &clock, timeout, &mut out, |out, tick, ts_s| {
-        let t = tick.header.stamp_ns;
-        let p = pose_in.sample(&pose, t, lockstep)?.copied();
-        // Our pose for the neighbours first (each pose once), so that
-        // nobody waits on us while we wait on them.
-        if let Some(p) = p
-            && last_published_ns != Some(p.header.stamp_ns)
-        {
-            fleet_out.publish(&p)?;
-            last_published_ns = Some(p.header.stamp_ns);
-        }
-        let r = reference_in.sample(&reference, t, lockstep)?.copied();
+    on_clock_ticks(rt, sync, timeout, &mut out, |out, inputs, ts_s| {
+        let t = inputs.stamp_ns();
         let mut status = out.status(t);
-        let inputs_fresh = fresh(rt.now_ns(), Some(t), timeout_ns)
-            && fresh(t, p.map(|p| p.header.stamp_ns), timeout_ns)
-            && fresh(t, r.map(|r| r.header.stamp_ns), timeout_ns);
         // Neighbours: a fresh pose makes a neighbour; a linked one
         // without a fresh pose is a link that cannot be kept: stop.
         neighbours.clear();
         masks.clear();
         let mut links_fresh = true;
-        for ((sampler, sub), &(_, linked)) in neighbours_in.iter_mut().zip(&fleet_in).zip(&others) {
-            // A neighbour without a running controller (no publisher)
-            // is not waited for: it is simply stale.
-            let wait = lockstep && sub.port_counts().0 > 0;
-            let n = sampler.sample(sub, t, wait)?.copied();
-            match n {
-                Some(n) if fresh(t, Some(n.header.stamp_ns), timeout_ns) && n.pose.is_finite() => {
-                    neighbours.push(Neighbour {
-                        position: n.pose.position(),
-                        linked,
-                    });
-                }
+        for (&id, &(_, linked)) in fleet_in.iter().zip(&others) {
+            match inputs.fresh(id) {
+                Some(n) if n.pose.is_finite() => neighbours.push(Neighbour {
+                    position: n.pose.position(),
+                    linked,
+                }),
                 _ => links_fresh &= !linked,
             }
         }
-        let scan_now = scan_in.sample(&scan, t, lockstep)?;
-        let scan_fresh = fresh(t, scan_now.map(|s| s.header.stamp_ns), timeout_ns);
-        let (Some(p), Some(r), Some(scan_now), true) =
-            (p, r, scan_now, inputs_fresh && scan_fresh && links_fresh)
-        else {
+        let (Some(p), Some(r), Some(scan_now), true) = (
+            inputs.fresh(pose),
+            inputs.fresh(reference),
+            inputs.fresh(scan),
+            links_fresh,
+        ) else {
             out.stop(t, StopReason::InputDeadlineMissed, status)?;
             return Ok(());
         };
