@@ -6,7 +6,7 @@
   Frames follow REP-103: x forward, y left, z up. base_link lies on the ground
   under the centre of the axles, as in the vendor's description.
 
-  Sources (see /work/shared/research/mcap_urdf.md §3 and drivers.md §1.7, §2.7, §3.5):
+  Sources (the device facts are in docs/protocols.md §1.7, §2.7, §3.5):
     [AMR]   MobileRobots/amr-ros-config description/urdf/pioneer3at.urdf
             (commit 12dc9bce): wheel, axle and hub joints, wheel cylinder, masses,
             top plate, wheel contact parameters.
@@ -23,7 +23,7 @@
             noise stddev 0.01 m for the Hokuyo's +-30 mm accuracy (3 sigma).
     [ZED]   Stereolabs support article 360007395634: HD720 FOV 85 x 54 deg,
             baseline 0.12 m, sharp from 0.28 m.
-    [T5.2]  The thesis, Table 5.2 (the Pioneer experiment, ALGORITHMS.md §5):
+    [T5.2]  The thesis, Table 5.2 (the Pioneer experiment, docs/algorithms.md §5):
             camera 0.5-6 m, Ts = 33.3 ms, range sigma 0.05 m, bearing and
             heading sigma 0.5 deg.
     [GZDD]  gazebosim/gz-sim src/systems/diff_drive/DiffDrive.hh: the

@@ -1,7 +1,7 @@
 //! Table 3.1 as users run it: `echelon launch launch/sim/virtual_structure.toml`,
 //! five virtual-structure controllers, the virtual leader, the simulator and the
 //! recorder as separate processes in lockstep; asserted on the recording
-//! (ALGORITHMS §6, chapter 3). The Fig. 3.7 ablation
+//! (docs/algorithms.md §6, chapter 3). The Fig. 3.7 ablation
 //! (`virtual_structure_no_bands.toml`) runs beside it in a domain of its own, so
 //! the two cost the wall time of one; Table 3.1 runs twice, for determinism.
 
@@ -235,7 +235,7 @@ fn table_3_1_keeps_the_structure_safely_and_its_bands_stop_the_chattering() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// DESIGN §3, stale input means stop: robot r5's controller never runs, so r3,
+/// docs/architecture.md §3, stale input means stop: robot r5's controller never runs, so r3,
 /// whose desired link r3–r5 can no longer be checked, stands still; r1, linked
 /// to r2 and r3 only, goes on (and so do the others).
 #[test]

@@ -7,7 +7,7 @@
 //!
 //! A slot is (p, q): for the rigid formations the rectangular slot ˡp = (p_r, q_r) of
 //! (5.4), p ahead of the leader; for the flexible one the curvilinear (p_f, q_f) of
-//! (5.6, 5.7), p_f the arc length *behind* the leader (ALGORITHMS §5), q left. The
+//! (5.6, 5.7), p_f the arc length *behind* the leader (docs/algorithms.md §5), q left. The
 //! theorems assume every robot has the same limits; the leader's own |v_l c| ≤ ω_max
 //! is part of every set.
 //!
@@ -309,7 +309,7 @@ pub fn flexible(
 }
 
 /// F_pr: {0} (if straight motion is admissible) unless every p = 0, when holding the
-/// leader's heading costs nothing and F_pr = F_spr (§5.2.1).
+/// leader's heading costs nothing and F_pr = F_spr (thesis §5.2.1).
 pub fn perfect_rigid(
     slots: &[Slot],
     v_l: f64,
