@@ -7,7 +7,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use estimator::node::Estimator;
+use estimator::node::{Estimator, TickInputs};
 use estimator::synthetic::{Motion, TS_NS, Track};
 use estimator::{Measurement, Params, ParticleFilter};
 use interfaces::geometry::Pose2;
@@ -138,13 +138,14 @@ fn node_ticks_do_not_allocate() {
             BodyVelocity::default(),
         )
     };
+    let mut leader = base(0);
     let before = allocations();
     for k in 0..300u64 {
         let t = k * TS_NS;
-        e.push_own_base(base(t));
+        let own = base(t);
         // The leader's base goes silent for a while (stale), then returns.
         if !(100..150).contains(&k) {
-            e.push_leader_base(base(t));
+            leader = base(t);
         }
         let seen = k % 3 != 0;
         let d = if seen {
@@ -152,13 +153,19 @@ fn node_ticks_do_not_allocate() {
         } else {
             LeaderDetection::new(Header::new(t), None, None, None, 0.0)
         };
-        e.push_detection(d);
         let tick = Tick {
             header: Header::new(t),
             step: k,
             period_ns: TS_NS,
         };
-        let out = e.on_tick(&tick);
+        let out = e.on_tick(
+            &tick,
+            &TickInputs {
+                detection: Some(&d),
+                own_base: Some(&own),
+                leader_base: Some(&leader),
+            },
+        );
         std::hint::black_box(out.to_message(Header::new(t)));
     }
     assert_eq!(allocations() - before, 0, "allocations per tick");
