@@ -52,6 +52,36 @@
 //! scheduling. Whether a stale input stops the stage is the stage's rule.
 //! In real time a trigger silent for its deadline
 //! ([`InputSync::trigger_deadline`]) is reported as [`SyncEvent::Silent`].
+//!
+//! ## Read order, and the "delivery lag"
+//!
+//! For every trigger the synchroniser takes the trigger first and drains
+//! the inputs after it. That order is what makes a wait for a sample
+//! published *before* the trigger unnecessary: iceoryx2 makes a sample
+//! visible to a subscriber once its publisher's `send` has returned (the
+//! sample's offset is pushed on the connection's queue with release
+//! ordering, popped with acquire), so a stage that has taken tick k also
+//! sees every sample its publisher sent before tick k, and every sample
+//! causally before it (the estimate of tick k was published after the
+//! estimator took tick k, which was sent after the base of tick k).
+//!
+//! The "delivery lag" that once made two lockstep runs differ (a stage
+//! stepping on a trigger without the base of the same tick, which had been
+//! published first) was ours, not iceoryx2's: the reconstructor drained the
+//! base at the top of each wake and took the estimates after it, so a base
+//! and its trigger published between the two reads paired the trigger with
+//! the previous base. `interfaces/tests/delivery_order.rs` reproduces both
+//! over real ports, the simulator's publish order and handshake against a
+//! spinning reader: reading the trigger first never misses (the test,
+//! 20 000 rounds); reading the input first misses in a share of the rounds
+//! (the ignored test, run with `--ignored`, counts them). The bounded wait
+//! for [`Policy::AtStamp`] inputs stays for what is not causally before
+//! the trigger: what other processes publish while they step on the same
+//! tick (the fleet reference and the neighbours' poses of a
+//! virtual-structure controller) and anything that crosses a bridge (the
+//! leader's base of a follower on another computer). For an input published before its
+//! trigger by the same chain (a base, a scan, an upstream stage's output)
+//! it finds the sample there and returns at once.
 
 pub mod alloc;
 mod awake;
@@ -77,7 +107,7 @@ pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};
 pub use placement::{Placement, RobotInfo};
-pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, StampWait, Subscription};
+pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, Subscription};
 pub use realtime::RealtimeSettings;
 pub use sync::{InputId, InputSpec, InputSync, Inputs, Policy, Sample, SyncEvent, Trigger};
 
