@@ -1,5 +1,5 @@
 //! `echelon bench bridge`: the one-way latency of a topic crossing between two
-//! computers' stacks through their bridges (DESIGN §9), on loopback: iceoryx2
+//! computers' stacks through their bridges (docs/architecture.md §9), on loopback: iceoryx2
 //! in domain A → bridge A → Zenoh over TCP → bridge B → iceoryx2 in domain B.
 //! The baseline, measured in the same run, is the same message on one
 //! iceoryx2 hop in one domain.

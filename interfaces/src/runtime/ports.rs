@@ -19,62 +19,12 @@ use crate::msg::{Message, RawMessage, SourceName};
 use crate::topic::TopicName;
 
 use super::RuntimeError;
-use super::awake::AwakeTimer;
 
-/// How long a lockstep stage waits, in [`Subscription::drain_until_stamp`], for
-/// an input of its tick that has not been delivered yet. In a healthy stack it
+/// How long a lockstep stage waits for an input of its trigger that has not
+/// been delivered yet, counted on awake time ([`super::InputSync`]; see the
+/// runtime's module doc, "Input synchronisation"). In a healthy stack it
 /// always comes; the bound only keeps a broken one from hanging.
 pub const LOCKSTEP_INPUT_WAIT: std::time::Duration = std::time::Duration::from_millis(500);
-
-/// A lockstep stage's wait for an input of its tick that may not come at
-/// all: an input from another computer, whose link can drop. Waits as
-/// [`Subscription::drain_until_stamp`] does, but after one wait ran out it only
-/// drains, until the input delivers again, so a lost link costs one
-/// [`LOCKSTEP_INPUT_WAIT`], not one per tick (the stage then treats the input
-/// as stale by its own rules). A healthy stack never runs out, so this changes
-/// nothing in its recording.
-#[derive(Debug, Default)]
-pub struct StampWait {
-    gave_up: bool,
-}
-
-impl StampWait {
-    pub fn new() -> StampWait {
-        StampWait::default()
-    }
-
-    /// Drains `input` into `f`; waits for a message stamped `stamp_ns` or later
-    /// unless the last wait ran out and nothing came since. True if one came.
-    pub fn drain_until_stamp<T: Message + Debug>(
-        &mut self,
-        input: &Subscription<T>,
-        stamp_ns: u64,
-        mut f: impl FnMut(&T),
-    ) -> Result<bool, RuntimeError> {
-        if self.gave_up {
-            let mut newest = None::<u64>;
-            let n = input.for_each(|m| {
-                newest = Some(newest.map_or(m.header().stamp_ns, |s| s.max(m.header().stamp_ns)));
-                f(m);
-            })?;
-            if n > 0 {
-                self.gave_up = false;
-                tracing::info!("{} delivers again", input.topic());
-            }
-            return Ok(newest.is_some_and(|s| s >= stamp_ns));
-        }
-        let arrived = input.drain_until_stamp(stamp_ns, LOCKSTEP_INPUT_WAIT, f)?;
-        if !arrived {
-            self.gave_up = true;
-            tracing::warn!(
-                "{} of t = {stamp_ns} ns did not arrive within {} ms: not waiting for it again until it delivers",
-                input.topic(),
-                LOCKSTEP_INPUT_WAIT.as_millis()
-            );
-        }
-        Ok(arrived)
-    }
-}
 
 /// Publishes `T` on one topic and wakes its consumers.
 pub struct Publication<T: Message + Debug> {
@@ -308,40 +258,6 @@ impl<T: Message + Debug> Subscription<T> {
             polled,
             listener,
             terminating,
-        }
-    }
-
-    /// Drains the queue into `f` and, if nothing stamped `stamp_ns` or later has
-    /// arrived yet, waits for it up to `timeout` (then returns false).
-    ///
-    /// For lockstep stages reading a secondary input "of the same tick": the
-    /// simulator publishes it before the tick, yet its delivery to this
-    /// process can trail the trigger by a moment; waiting for it by stamp
-    /// keeps the output independent of scheduling. The timeout counts only
-    /// the time this process ran ([`AwakeTimer`]): a stage stopped in the
-    /// wait does not give up on an input for it. Allocation-free.
-    pub fn drain_until_stamp(
-        &self,
-        stamp_ns: u64,
-        timeout: std::time::Duration,
-        mut f: impl FnMut(&T),
-    ) -> Result<bool, RuntimeError> {
-        let mut waited = AwakeTimer::start();
-        let mut newest = None::<u64>;
-        loop {
-            self.for_each(|m| {
-                let s = m.header().stamp_ns;
-                newest = Some(newest.map_or(s, |n| n.max(s)));
-                f(m);
-            })?;
-            if newest.is_some_and(|n| n >= stamp_ns) {
-                return Ok(true);
-            }
-            let left = timeout.saturating_sub(waited.elapsed());
-            if left.is_zero() {
-                return Ok(false);
-            }
-            self.wait_for_wakeup(left.min(std::time::Duration::from_millis(5)))?;
         }
     }
 

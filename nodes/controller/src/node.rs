@@ -23,7 +23,7 @@
 //! lockstep simulator starts stepping when it sees that publisher.
 //!
 //! Inputs are met by the runtime's [`InputSync`]: the newest message not newer
-//! than t_k (DESIGN §3), newer ones held for a later tick, and in lockstep
+//! than t_k (docs/architecture.md §3), newer ones held for a later tick, and in lockstep
 //! each input of the tick waited for by stamp (the detection, not due every
 //! tick, never is).
 

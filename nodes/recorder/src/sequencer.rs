@@ -26,6 +26,32 @@
 //! it, is left out, so that its segment holds whole steps only. That first
 //! tick was published after every port was open (the node opens the clock
 //! last), so every message of the steps after it was heard.
+//!
+//! # Why this is not an [`InputSync`](interfaces::runtime::InputSync)
+//!
+//! A stage's step is a function of one trigger and, per input, the newest
+//! sample at or before it: the runtime's synchroniser meets that, waiting
+//! for an input of the trigger's stamp if it has not come. The recorder's
+//! job is another one, and none of those pieces fits it:
+//! - it keeps *every* message of every topic, not the newest per trigger:
+//!   nothing is sampled, held as "current" or given way;
+//! - its order is one merge over all topics (by stamp, then by topic name),
+//!   where a stage's is per input, in the order declared;
+//! - it never waits for an input: it is off the critical path (polled at
+//!   idle priority, never notified), and it is the simulator that waits for
+//!   it (`recorder/progress`), not it for anyone. Waiting by stamp per
+//!   topic would put it back on every step's path, and would not be enough
+//!   anyway: the outputs of tick k (estimate, track, reference, command,
+//!   status) are published after tick k, so no message of the trigger's own
+//!   stamp tells it that they are all there. The lag of L ticks does: tick
+//!   k + 2 is causally after every output of tick k on a command path;
+//! - in real time it aligns nothing: every message is written as drained.
+//!
+//! What it shares with the synchroniser is the read order that makes a
+//! lockstep file independent of scheduling (the runtime's module doc, "Read
+//! order, and the delivery lag"): the clock is drained first, and every
+//! other topic after it, so every message published before a tick taken is
+//! on its queue when that tick is committed.
 
 use std::collections::VecDeque;
 use std::io::{Seek, Write};

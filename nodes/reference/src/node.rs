@@ -41,7 +41,7 @@ pub fn run(
         .leader
         .as_ref()
         .ok_or_else(|| ReferenceError::NoLeader(robot.to_owned()))?;
-    // The leader's base may come over a link that can drop (DESIGN §9): the
+    // The leader's base may come over a link that can drop (docs/architecture.md §9): the
     // synchroniser waits for it by stamp in lockstep, once per outage.
     let mut sync = InputSync::new(rt, &names::LEADER_TRACK.of(robot), Trigger::Every)?;
     let leader_base = sync.input(
