@@ -10,6 +10,78 @@
 //! The steady-state loop does not allocate: ports are pre-allocated by iceoryx2
 //! at creation, and nothing here touches the heap after start-up (a test in
 //! `tests/` counts allocations to keep it that way).
+//!
+//! # Input synchronisation
+//!
+//! A stage's step is a function of one trigger and the inputs of the
+//! trigger's time. [`InputSync`] meets them, once, for every stage: a node
+//! declares its trigger topic ([`Trigger::Every`] message, or the newest of
+//! a wake) and per input an [`InputSpec`]; for each trigger stamped t the
+//! runtime observes t on the stack clock, meets every input in declaration
+//! order, and hands the node's step one [`Inputs`]: the trigger and, per
+//! input, the newest sample stamped at or before t with its age (t less its
+//! stamp, in stack time) and whether it is stale (older than its
+//! `max_age`). Samples stamped after t are held for the triggers they
+//! belong to; a stream input also lists every sample that came since the
+//! last trigger ([`Inputs::arrived`]). A trigger older than the one before
+//! means its source restarted: held samples after it are forgotten.
+//!
+//! What waits, and how long:
+//! - [`Policy::Newest`] inputs are never waited for: what has arrived is met.
+//! - [`Policy::AtStamp`] inputs (published for every trigger, stamped like
+//!   it) are waited for until one stamped t or later has arrived. In
+//!   lockstep for [`LOCKSTEP_INPUT_WAIT`] counted on awake time
+//!   ([`AwakeTimer`]: a stage stopped in the wait does not give up for it);
+//!   in real time until the input's `deadline` after t on the monotonic
+//!   clock (zero, the default: not at all), so a stage that stalled and
+//!   finds an old trigger waits for nothing.
+//! - [`Policy::Optional`] inputs wait as `AtStamp` while their topic has a
+//!   publisher, and are expected to be absent while it has none.
+//!
+//! A wait that runs out is not repeated: the input is met as it is (stale,
+//! or nothing) at this and every later trigger, without waiting, until it
+//! delivers again; then the next trigger simply runs with it, fresh
+//! ([`Inputs::waited_out`] says which inputs are in that state). So a
+//! stalled or dead publisher costs one wait, not one per trigger, and a
+//! healthy lockstep stack never runs out: its recording does not depend on
+//! scheduling.
+//!
+//! "Stale" is the same rule in both modes, on stamps: older than `max_age`
+//! at t. In lockstep an input of every step has age 0 unless its publisher
+//! fell behind or died; in real time ages also hold transport and
+//! scheduling. Whether a stale input stops the stage is the stage's rule.
+//! In real time a trigger silent for its deadline
+//! ([`InputSync::trigger_deadline`]) is reported as [`SyncEvent::Silent`].
+//!
+//! ## Read order, and the "delivery lag"
+//!
+//! For every trigger the synchroniser takes the trigger first and drains
+//! the inputs after it. That order is what makes a wait for a sample
+//! published *before* the trigger unnecessary: iceoryx2 makes a sample
+//! visible to a subscriber once its publisher's `send` has returned (the
+//! sample's offset is pushed on the connection's queue with release
+//! ordering, popped with acquire), so a stage that has taken tick k also
+//! sees every sample its publisher sent before tick k, and every sample
+//! causally before it (the estimate of tick k was published after the
+//! estimator took tick k, which was sent after the base of tick k).
+//!
+//! The "delivery lag" that once made two lockstep runs differ (a stage
+//! stepping on a trigger without the base of the same tick, which had been
+//! published first) was ours, not iceoryx2's: the reconstructor drained the
+//! base at the top of each wake and took the estimates after it, so a base
+//! and its trigger published between the two reads paired the trigger with
+//! the previous base. `interfaces/tests/delivery_order.rs` reproduces both
+//! over real ports, the simulator's publish order and handshake against a
+//! spinning reader: reading the trigger first never misses (the test,
+//! 20 000 rounds); reading the input first misses in a share of the rounds
+//! (the ignored test, run with `--ignored`, counts them). The bounded wait
+//! for [`Policy::AtStamp`] inputs stays for what is not causally before
+//! the trigger: what other processes publish while they step on the same
+//! tick (the fleet reference and the neighbours' poses of a
+//! virtual-structure controller) and anything that crosses a bridge (the
+//! leader's base of a follower on another computer). For an input published before its
+//! trigger by the same chain (a base, a scan, an upstream stage's output)
+//! it finds the sample there and returns at once.
 
 pub mod alloc;
 mod awake;
@@ -21,6 +93,7 @@ mod placement;
 mod ports;
 pub mod readiness;
 pub mod realtime;
+mod sync;
 
 use std::fmt::Debug;
 use std::sync::Arc;
@@ -34,8 +107,9 @@ pub use clock::{Clock, age_ns, monotonic_ns};
 pub use domain::{DEFAULT_DOMAIN, DOMAIN_ENV, Domain, MAX_DOMAIN_LEN};
 pub use event_loop::{Flow, LoopExit, LoopSpec, Wake, WakeHandle, Waker};
 pub use placement::{Placement, RobotInfo};
-pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, StampWait, Subscription};
+pub use ports::{LOCKSTEP_INPUT_WAIT, PolledSubscription, Publication, Subscription};
 pub use realtime::RealtimeSettings;
+pub use sync::{InputId, InputSpec, InputSync, Inputs, Policy, Sample, SyncEvent, Trigger};
 
 use crate::msg::{Message, SourceName};
 use crate::topic::TopicName;
