@@ -119,9 +119,44 @@ pub fn run_at_idle_priority() -> Result<(), std::io::Error> {
     }
 }
 
+/// Back from [`run_at_idle_priority`] to the normal policy, for work that
+/// must not wait on a busy machine: the recorder finishing its file within
+/// the launcher's grace period (at SCHED_IDLE, under load, it took longer
+/// and was killed with the file unfinished). Needs CAP_SYS_NICE (or an
+/// RLIMIT_NICE that allows nice 0); without it the error says so and the
+/// caller carries on at idle priority.
+pub fn leave_idle_priority() -> Result<(), std::io::Error> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler on this thread (pid 0) with a valid param.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn idle_priority_is_left_where_the_process_may() {
+        // On a thread of its own: the policy is per thread.
+        std::thread::spawn(|| {
+            run_at_idle_priority().unwrap();
+            // SAFETY: sched_getscheduler of this thread.
+            assert_eq!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_IDLE);
+            match leave_idle_priority() {
+                Ok(()) => {
+                    assert_eq!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_OTHER)
+                }
+                Err(e) => assert_eq!(e.raw_os_error(), Some(libc::EPERM), "{e}"),
+            }
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn nothing_asked_nothing_done() {

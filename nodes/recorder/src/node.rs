@@ -359,7 +359,14 @@ pub fn run(
         Ok::<_, RecorderError>(Flow::Continue)
     });
 
-    // The last action, whatever ended the loop.
+    // The last action, whatever ended the loop, at normal priority where the
+    // process may: at idle priority on a busy machine finishing the file took
+    // longer than the launcher's grace period, and the file was left unfinished.
+    if params.idle_priority
+        && let Err(e) = interfaces::runtime::realtime::leave_idle_priority()
+    {
+        tracing::debug!("finishing the recording at idle priority: {e}");
+    }
     writeback.stop();
     let finished = finish(
         rt,
