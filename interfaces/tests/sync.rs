@@ -5,7 +5,6 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
@@ -13,36 +12,14 @@ use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, Tick};
 use interfaces::robot_model::{BodyVelocity, WheelSpeeds};
 use interfaces::runtime::{
-    Domain, Flow, InputSpec, InputSync, LOCKSTEP_INPUT_WAIT, Mode, Publication, RealtimeSettings,
-    Runtime, RuntimeConfig, RuntimeError, ShutdownHandle, SyncEvent, Trigger, monotonic_ns,
+    Flow, InputSpec, InputSync, LOCKSTEP_INPUT_WAIT, Mode, Publication, Runtime, RuntimeError,
+    ShutdownHandle, SyncEvent, Trigger, monotonic_ns,
 };
+use interfaces::testing::{TestDomain, runtime, unique_domain};
 use interfaces::topic::names;
 
 const MS: u64 = 1_000_000;
 const TIMEOUT: Duration = Duration::from_secs(10);
-
-struct TestDomain(Domain);
-impl Drop for TestDomain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_resources();
-    }
-}
-
-fn unique_domain(tag: &str) -> TestDomain {
-    static NEXT: AtomicU32 = AtomicU32::new(0);
-    let n = NEXT.fetch_add(1, Ordering::Relaxed);
-    TestDomain(Domain::new(&format!("t{}-{tag}-{n}", std::process::id())).unwrap())
-}
-
-fn runtime(domain: &Domain, name: &str, mode: Mode) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
 
 /// What one step saw.
 #[derive(Debug, Clone, PartialEq)]
@@ -216,7 +193,12 @@ fn lockstep_a_late_input_of_the_tick_is_waited_for() {
 
 #[test]
 fn realtime_a_late_input_is_waited_for_until_its_deadline_after_the_stamp() {
-    let spec = InputSpec::at_stamp(AGE).deadline(Duration::from_millis(300));
+    // A deadline long beside any scheduling delay, so that "waited for it
+    // again" (a whole deadline) and "did not" (no wait) stay far apart on a
+    // loaded machine.
+    let deadline = Duration::from_secs(1);
+    let deadline_ns = deadline.as_nanos() as u64;
+    let spec = InputSpec::at_stamp(AGE).deadline(deadline);
     let mut rig = Rig::new("late-rt", Mode::Realtime, Trigger::Every, Some(spec));
     // Within the deadline: met.
     let t1 = monotonic_ns();
@@ -246,13 +228,17 @@ fn realtime_a_late_input_is_waited_for_until_its_deadline_after_the_stamp() {
         "the older sample is what there is"
     );
     let waited = monotonic_ns() - t2;
-    assert!(waited >= 290 * MS, "gave up after {} ms", waited / MS);
+    assert!(
+        waited >= deadline_ns - 10 * MS,
+        "gave up after {} ms",
+        waited / MS
+    );
     let _ = at;
     let t3 = monotonic_ns();
     rig.tick(t3);
     rig.next();
     assert!(
-        monotonic_ns() - t3 < 250 * MS,
+        monotonic_ns() - t3 < deadline_ns,
         "waited again for an input that did not deliver"
     );
     // It delivers again: waited for again, and met.

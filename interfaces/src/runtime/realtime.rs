@@ -109,14 +109,7 @@ fn set_affinity(cpus: &[usize]) -> Result<(), std::io::Error> {
 /// queues). It still runs when the machine is busy, slowly (CFS gives it a
 /// small weight, not none). Lowering one's own priority needs no privilege.
 pub fn run_at_idle_priority() -> Result<(), std::io::Error> {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: sched_setscheduler on this process (pid 0) with a valid param.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
+    set_own_policy(libc::SCHED_IDLE)
 }
 
 /// Back from [`run_at_idle_priority`] to the normal policy, for work that
@@ -126,9 +119,15 @@ pub fn run_at_idle_priority() -> Result<(), std::io::Error> {
 /// RLIMIT_NICE that allows nice 0); without it the error says so and the
 /// caller carries on at idle priority.
 pub fn leave_idle_priority() -> Result<(), std::io::Error> {
+    set_own_policy(libc::SCHED_OTHER)
+}
+
+/// The calling thread's scheduling policy (one without priorities: idle,
+/// normal). Per thread on Linux.
+fn set_own_policy(policy: libc::c_int) -> Result<(), std::io::Error> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: sched_setscheduler on this thread (pid 0) with a valid param.
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+    let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
     if rc == 0 {
         Ok(())
     } else {

@@ -11,32 +11,12 @@ use std::time::{Duration, Instant};
 use estimator::Params;
 use interfaces::geometry::Pose2;
 use interfaces::msg::{BaseState, Header, LeaderDetection, RelativePoseEstimate, Tick};
-use interfaces::robot_model::{BodyVelocity, DiffDrive, VelocityLimits, WheelSpeeds};
-use interfaces::runtime::{
-    Domain, LoopExit, Mode, Placement, RealtimeSettings, RobotInfo, Runtime, RuntimeConfig,
-};
+use interfaces::robot_model::{BodyVelocity, WheelSpeeds};
+use interfaces::runtime::{Domain, LoopExit, Mode, Placement};
+use interfaces::testing::{robot, runtime};
 use interfaces::topic::names;
 
 const TS: u64 = 33_333_333;
-
-fn robot(name: &str) -> RobotInfo {
-    RobotInfo {
-        name: name.to_owned(),
-        drive: DiffDrive::new(0.4).unwrap(),
-        limits: VelocityLimits::new(-0.5, 1.0, 2.0).unwrap(),
-        radius_m: 0.3,
-    }
-}
-
-fn start(domain: &Domain, name: &str, mode: Mode) -> Runtime {
-    Runtime::start(RuntimeConfig {
-        name: name.to_owned(),
-        domain: domain.clone(),
-        mode,
-        realtime: RealtimeSettings::default(),
-    })
-    .unwrap()
-}
 
 fn base(t: u64) -> BaseState {
     BaseState::new(
@@ -64,18 +44,18 @@ fn publishes_one_estimate_per_tick_stamped_with_the_tick() {
     let (handle_tx, handle_rx) = mpsc::channel();
     let node_domain = domain.clone();
     let node = std::thread::spawn(move || {
-        let rt = start(&node_domain, "f1/estimator", Mode::Lockstep);
+        let rt = runtime(&node_domain, "f1/estimator", Mode::Lockstep);
         handle_tx.send(rt.shutdown_handle()).unwrap();
         let placement = Placement {
-            robot: robot("f1"),
-            leader: Some(robot("leader")),
+            robot: robot("f1", 0.4),
+            leader: Some(robot("leader", 0.4)),
             seed: 3,
         };
         estimator::node::run(&rt, &params, &placement)
     });
     let shutdown = handle_rx.recv_timeout(Duration::from_secs(20)).unwrap();
 
-    let rt = start(&domain, "test", Mode::Realtime);
+    let rt = runtime(&domain, "test", Mode::Realtime);
     let estimates = rt.subscribe(&names::LEADER_ESTIMATE.of("f1")).unwrap();
     let mut clock = rt.publish(&names::CLOCK.name()).unwrap();
     let mut detection = rt.publish(&names::LEADER_DETECTION.of("f1")).unwrap();
