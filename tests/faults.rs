@@ -404,7 +404,8 @@ fn lockstep_simulator_paused_changes_nothing_in_the_recording() {
 }
 
 /// Every stretch of `recording` between two ground truths that lost
-/// something and that no named gap covers: what was lost unsaid. A loss is
+/// something and that the report names neither as a gap (between segments)
+/// nor as lost (the recorder could not keep up): what was lost unsaid. A loss is
 /// a jump in the simulator's sequence numbers (a message published and not
 /// recorded); in lockstep also a step missing (every step has its truth). In
 /// real time a simulator that did not run in time (a loaded machine) skips
@@ -412,6 +413,13 @@ fn lockstep_simulator_paused_changes_nothing_in_the_recording() {
 /// with consecutive sequence numbers lost nothing.
 fn unnamed_holes(recording: &echelon::report::Recording, mode: Mode) -> Vec<(u64, u64)> {
     let step_ns = 33_300_000u64;
+    let t0 = recording.truths.first().map_or(0, |t| t.header.stamp_ns);
+    let ns = |s: f64| t0 + (s * 1e9).round() as u64;
+    let lost: Vec<(u64, u64)> = echelon::report::analyse(recording)
+        .lost
+        .iter()
+        .map(|l| (ns(l.from_s), ns(l.to_s)))
+        .collect();
     recording
         .truths
         .windows(2)
@@ -425,7 +433,27 @@ fn unnamed_holes(recording: &echelon::report::Recording, mode: Mode) -> Vec<(u64
             !recording
                 .gaps_ns
                 .iter()
-                .any(|(from, to)| *from <= a + step_ns && *to + step_ns >= *b)
+                .any(|(from, to)| from <= a && to >= b)
+                && !lost
+                    .iter()
+                    .any(|(from, to)| from.abs_diff(*a) <= 1 && to.abs_diff(*b) <= 1)
+        })
+        .collect()
+}
+
+/// The gaps the report names that are not exactly a stretch between two
+/// consecutive ground truths of the recording (a gap that overstates or
+/// misplaces what is missing).
+fn inexact_gaps(recording: &echelon::report::Recording) -> Vec<(u64, u64)> {
+    recording
+        .gaps_ns
+        .iter()
+        .copied()
+        .filter(|&(from, to)| {
+            !recording
+                .truths
+                .windows(2)
+                .any(|w| (w[0].header.stamp_ns, w[1].header.stamp_ns) == (from, to))
         })
         .collect()
 }
@@ -450,7 +478,16 @@ fn recorder_killed(mode: Mode) {
         recording.segments.len()
     );
     let holes = unnamed_holes(&recording, mode);
-    assert!(holes.is_empty(), "lost and not named: {holes:?}");
+    assert!(
+        holes.is_empty(),
+        "lost and not named: {holes:?} (gaps {:?})",
+        recording.gaps_ns
+    );
+    let inexact = inexact_gaps(&recording);
+    assert!(
+        inexact.is_empty(),
+        "gaps not between two truths: {inexact:?}"
+    );
     let report = echelon::report::analyse(&recording);
     assert!(
         (report.duration_s - RUN_S).abs() < 0.5,
@@ -466,7 +503,6 @@ fn lockstep_recorder_killed_records_on_in_a_named_next_segment() {
 }
 
 #[test]
-#[ignore = "open defect: in 1 of 4 full runs, 0.33 s of ground truth next to a real-time recorder restart was lost and not named by the report; run with --ignored"]
 fn realtime_recorder_killed_records_on_in_a_named_next_segment() {
     recorder_killed(Mode::Realtime);
 }

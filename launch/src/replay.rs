@@ -66,8 +66,8 @@ struct Recorded {
 /// A run's raw messages, in order, and how its reading ended.
 struct RecordedRun {
     messages: Vec<Recorded>,
-    /// Log-time stretches no segment holds (ns).
-    gaps: Vec<(u64, u64)>,
+    /// Stretches no segment holds.
+    gaps: Vec<recorder::Gap>,
     /// Where a segment is damaged, if one is.
     damage: Option<String>,
 }
@@ -107,7 +107,7 @@ fn read_raw(path: &Path) -> Result<RecordedRun> {
     }
     Ok(RecordedRun {
         messages: out,
-        gaps: run.gaps.iter().map(|g| (g.from_ns, g.to_ns)).collect(),
+        gaps: run.gaps.clone(),
         damage: run
             .damage()
             .map(|(segment, stop)| format!("{}: {stop}", segment.name)),
@@ -119,7 +119,16 @@ fn read_raw(path: &Path) -> Result<RecordedRun> {
 /// topic before a jump in its sequence numbers (the recorder lost some).
 fn first_missing_input(run: &RecordedRun, inputs: &dyn Fn(&str) -> bool) -> Option<(u64, String)> {
     let mut last: BTreeMap<&str, (u64, u32)> = BTreeMap::new();
-    let mut first: Option<(u64, String)> = run.gaps.first().map(|&(from, to)| {
+    // A gap, on the stamps of the inputs recorded on both sides of it (the
+    // log times where none is: an input missing from a whole segment).
+    let mut first: Option<(u64, String)> = run.gaps.first().map(|gap| {
+        let (from, to) = gap
+            .stamps
+            .iter()
+            .filter(|(topic, _)| inputs(topic))
+            .map(|(_, &stamps)| stamps)
+            .min()
+            .unwrap_or((gap.from_ns, gap.to_ns));
         (
             from,
             format!(
@@ -506,7 +515,16 @@ mod tests {
         let (from, why) = first_missing_input(&run, &inputs).unwrap();
         assert_eq!(from, 30, "{why}");
         assert!(why.contains("f1/base: 2 message(s)"), "{why}");
-        run.gaps.push((25, 28));
+        // Logged from 26 to 29; f1/base's stamps say 25 to 28.
+        run.gaps.push(recorder::Gap {
+            after_segment: 0,
+            from_ns: 26,
+            to_ns: 29,
+            stamps: BTreeMap::from([
+                ("f1/base".to_owned(), (25, 28)),
+                ("f1/leader_estimate".to_owned(), (22, 28)),
+            ]),
+        });
         assert_eq!(first_missing_input(&run, &inputs).unwrap().0, 25);
         run.messages.truncate(4);
         run.gaps.clear();

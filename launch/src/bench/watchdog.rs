@@ -202,10 +202,10 @@ pub fn spawn(command: &mut Command) -> std::io::Result<Child> {
 /// bench (the bench's own runtimes' domains; a supervised stack cleans up its
 /// own).
 pub fn register_domain(domain: &Domain) {
-    if let Some(s) = state().as_mut() {
-        if !s.domains.contains(domain) {
-            s.domains.push(domain.clone());
-        }
+    if let Some(s) = state().as_mut()
+        && !s.domains.contains(domain)
+    {
+        s.domains.push(domain.clone());
     }
 }
 

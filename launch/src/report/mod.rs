@@ -12,8 +12,9 @@
 //!
 //! - a run is all its segments (`run.mcap`, `run.1.mcap`, … written by a
 //!   restarted recorder), read as one; the stretches no segment holds are
-//!   `gaps` (`from_s`, `to_s`: the last time recorded before and the first
-//!   after; nothing strictly between is in the recording);
+//!   `gaps` (`from_s`, `to_s`: the last ground truth recorded before and the
+//!   first after, on the report's time axis; nothing stamped strictly between
+//!   is in the recording);
 //! - `truncated`: the run's end is missing (its last segment was cut short,
 //!   as by a SIGKILL, or is damaged); what is there is reported;
 //! - `damage`: a segment could not be read to its end (a bad CRC, chunks out
@@ -54,7 +55,9 @@ pub struct Recording {
     pub trailing_bytes: u64,
     /// How each segment of the run was read.
     pub segments: Vec<SegmentRead>,
-    /// Stretches of the run no segment holds, log time (ns).
+    /// Stretches of the run no segment holds (ns): the ground truth's newest
+    /// stamp before each and oldest after it (log times where the truth is
+    /// not recorded on both sides).
     pub gaps_ns: Vec<(u64, u64)>,
     /// The first file read is this segment of its run (its earlier ones
     /// were not read), when above 0.
@@ -143,7 +146,16 @@ impl Recording {
 /// not MCAP at all, or the run holds neither a message nor damage.
 pub fn read(path: &Path) -> Result<Recording> {
     let mut rec = Recording::default();
+    // The topic the ground truth is recorded on: the report's time axis.
+    let mut truth_topic: Option<String> = None;
     let run = recorder::read_run(path, |channels, record| {
+        if truth_topic.is_none()
+            && let mcap::records::Record::Message { header, .. } = &record
+            && let Some(channel) = channels.get(header.channel_id)
+            && channel.schema == GroundTruth::TYPE_NAME
+        {
+            truth_topic = Some(channel.topic.clone());
+        }
         take(&mut rec, channels, record);
         Ok::<_, std::convert::Infallible>(())
     })?;
@@ -166,7 +178,18 @@ pub fn read(path: &Path) -> Result<Recording> {
         .damage()
         .map(|(segment, stop)| format!("{}: {stop}", segment.name));
     rec.trailing_bytes = run.trailing_bytes();
-    rec.gaps_ns = run.gaps.iter().map(|g| (g.from_ns, g.to_ns)).collect();
+    // On the report's time axis, the ground truth's stamps (log times lag
+    // them, by however long the recorder took: see `recorder::Gap`).
+    rec.gaps_ns = run
+        .gaps
+        .iter()
+        .map(|g| {
+            truth_topic
+                .as_deref()
+                .and_then(|truth| g.stamps_of(truth))
+                .unwrap_or((g.from_ns, g.to_ns))
+        })
+        .collect();
     rec.first_segment = run.first_segment.unwrap_or(0);
     if rec.messages == 0 && rec.damage.is_none() {
         bail!(
@@ -300,6 +323,8 @@ pub struct Report {
     pub trailing_bytes: u64,
     /// Stretches of the run that no segment holds (a restarted recorder).
     pub gaps: Vec<GapReport>,
+    /// Stretches inside a segment where the recorder lost ground truths.
+    pub lost: Vec<LossReport>,
     /// The files of the run, in order.
     pub segments: Vec<SegmentReport>,
     /// The smallest λ₂ of the communication graph {(i, j): d_ij ≤ R} over the run
@@ -317,6 +342,18 @@ pub struct Report {
 pub struct GapReport {
     pub from_s: f64,
     pub to_s: f64,
+}
+
+/// Ground truths published and not recorded inside a segment (their sequence
+/// numbers jump): the recorder could not keep up and its queue overflowed (in
+/// real time it runs at idle priority, so a saturated CPU starves it first).
+/// `from_s` and `to_s` are the truths recorded either side, `messages` how
+/// many are missing between them.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct LossReport {
+    pub from_s: f64,
+    pub to_s: f64,
+    pub messages: u64,
 }
 
 /// One file of the run.
@@ -526,6 +563,29 @@ pub fn analyse(rec: &Recording) -> Report {
             to_s: time(to),
         })
         .collect();
+    let lost: Vec<LossReport> = rec
+        .truths
+        .windows(2)
+        .filter_map(|w| {
+            let (a, b) = (&w[0].header, &w[1].header);
+            // A restart of the simulator starts its numbers again: nothing
+            // can be counted then.
+            let jump = b.seq.checked_sub(a.seq).filter(|&j| j > 1)?;
+            let between_segments = rec.gaps_ns.contains(&(a.stamp_ns, b.stamp_ns));
+            (!between_segments).then(|| LossReport {
+                from_s: time(a.stamp_ns),
+                to_s: time(b.stamp_ns),
+                messages: jump - 1,
+            })
+        })
+        .collect();
+    if !lost.is_empty() {
+        missing.push(format!(
+            "the recorder lost {} ground truth(s) in {} stretch(es) (it could not keep up): the metrics cover the recorded ones only",
+            lost.iter().map(|l| l.messages).sum::<u64>(),
+            lost.len()
+        ));
+    }
     if rec.first_segment > 0 {
         missing.push(format!(
             "the recording read is segment {} of its run (a restarted recorder's): the run's start is in its earlier segments",
@@ -556,6 +616,7 @@ pub fn analyse(rec: &Recording) -> Report {
         damage: rec.damage.clone(),
         trailing_bytes: rec.trailing_bytes,
         gaps,
+        lost,
         segments,
         lambda2_min,
         robots,
@@ -900,6 +961,12 @@ pub fn table(report: &Report) -> String {
         out.push_str(&format!(
             "gap: nothing recorded between {:.3} s and {:.3} s (the recorder restarted)\n",
             gap.from_s, gap.to_s
+        ));
+    }
+    for loss in &report.lost {
+        out.push_str(&format!(
+            "lost: {} ground truth(s) between {:.3} s and {:.3} s (the recorder could not keep up)\n",
+            loss.messages, loss.from_s, loss.to_s
         ));
     }
     if report.trailing_bytes > 0 {
@@ -1260,6 +1327,43 @@ mod tests {
         // Table 3.1's slots with R = 3: connected.
         let slots = [[2.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, 2.0], [0.0, -2.0]];
         assert!(algebraic_connectivity(&slots, 3.0).unwrap() > 0.5);
+    }
+
+    /// Truths missing inside a segment are named as lost, apart from the
+    /// gap between two segments; a restarted numbering is not a loss.
+    #[test]
+    fn truths_lost_inside_a_segment_are_named_apart_from_gaps() {
+        use interfaces::msg::Header;
+        let truth = |seq: u64| {
+            let mut t = GroundTruth::empty();
+            t.header = Header::new(seq * 10);
+            t.header.seq = seq;
+            t
+        };
+        let rec = Recording {
+            // 3 and 4 lost; 6 to 8 between the segments; then a restart at 0.
+            truths: [0, 1, 2, 5, 6, 9, 10, 0, 1].map(truth).to_vec(),
+            gaps_ns: vec![(60, 90)],
+            ..Recording::default()
+        };
+        let report = analyse(&rec);
+        let ns = |s: f64| (s * 1e9).round() as u64;
+        let lost: Vec<_> = report
+            .lost
+            .iter()
+            .map(|l| (ns(l.from_s), ns(l.to_s), l.messages))
+            .collect();
+        assert_eq!(lost, [(20, 50, 2)]);
+        assert_eq!(report.gaps.len(), 1);
+        assert!(
+            report
+                .missing
+                .iter()
+                .any(|m| m.contains("lost 2 ground truth(s) in 1")),
+            "{:?}",
+            report.missing
+        );
+        assert!(table(&report).contains("lost: 2 ground truth(s)"));
     }
 
     #[test]

@@ -752,12 +752,31 @@ pub const SEGMENT_KEY: &str = "segment";
 /// A stretch of a run that no segment holds: between the last message of one
 /// segment and the first of the next (log times, ns). Nothing logged strictly
 /// between the two is in the recording.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+///
+/// Log times are when the recorder wrote a message, not when it was valid: in
+/// real time a message is logged some time after its stamp (milliseconds, or
+/// a third of a second for a recorder starved of CPU), and a killed recorder
+/// loses what it had received and not yet written. Which of a topic's
+/// messages are missing is said by its stamps: [`Gap::stamps`].
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Gap {
     /// The segment before the gap (index into [`RunEnd::segments`]).
     pub after_segment: usize,
     pub from_ns: u64,
     pub to_ns: u64,
+    /// Per topic recorded both before and after the gap: its newest stamp
+    /// (publish time, ns) in the segments before and its oldest in the one
+    /// after. Every message of the topic stamped strictly between the two is
+    /// missing; none outside is missing for this gap.
+    pub stamps: BTreeMap<String, (u64, u64)>,
+}
+
+impl Gap {
+    /// The gap on the stamp axis of `topic`, if the topic was recorded on
+    /// both sides of it.
+    pub fn stamps_of(&self, topic: &str) -> Option<(u64, u64)> {
+        self.stamps.get(topic).copied()
+    }
 }
 
 /// How one segment of a run was read.
@@ -812,6 +831,8 @@ pub struct RunReader {
     first_segment: Option<u32>,
     /// The last log time of the segments read so far, and which segment.
     last: Option<(usize, u64)>,
+    /// Per topic, the newest stamp (publish time) of the segments read so far.
+    newest_stamps: BTreeMap<String, u64>,
 }
 
 impl RunReader {
@@ -820,7 +841,8 @@ impl RunReader {
     }
 
     /// Calls `each` with every record of the next segment (as
-    /// [`for_each_record`]), after checking that it is the next segment of
+    /// [`for_each_record`]) and the channels the segment has declared so far
+    /// (channel ids are per file), after checking that it is the next segment of
     /// the same run: its metadata names the place after the one before (the
     /// first file read may be any segment) and otherwise matches the first
     /// file's, and it begins after the segment before it ends.
@@ -828,7 +850,7 @@ impl RunReader {
         &mut self,
         name: &str,
         bytes: &[u8],
-        each: impl FnMut(Record<'_>) -> Result<(), E>,
+        mut each: impl FnMut(&Channels, Record<'_>) -> Result<(), E>,
     ) -> Result<&SegmentEnd, E> {
         let index = self.run.segments.len();
         let identity = &mut self.identity;
@@ -866,16 +888,48 @@ impl RunReader {
                 Some(_) => None,
             }
         };
-        let end = walk(bytes, self.last.map(|(_, t)| t), veto, each)?;
+        // This segment's stamps per topic: (oldest, newest).
+        let mut channels = Channels::default();
+        let mut stamps: BTreeMap<String, (u64, u64)> = BTreeMap::new();
+        let end = walk(bytes, self.last.map(|(_, t)| t), veto, |record| {
+            channels.learn(&record);
+            if let Record::Message { header, .. } = &record
+                && let Some(channel) = channels.get(header.channel_id)
+            {
+                let t = header.publish_time;
+                match stamps.get_mut(&channel.topic) {
+                    Some((oldest, newest)) => {
+                        *oldest = (*oldest).min(t);
+                        *newest = (*newest).max(t);
+                    }
+                    None => {
+                        stamps.insert(channel.topic.clone(), (t, t));
+                    }
+                }
+            }
+            each(&channels, record)
+        })?;
         if let Some((first, last)) = end.log_times {
             if let Some((before, from_ns)) = self.last {
+                let across = stamps
+                    .iter()
+                    .filter_map(|(topic, &(oldest, _))| {
+                        let newest_before = *self.newest_stamps.get(topic)?;
+                        Some((topic.clone(), (newest_before, oldest)))
+                    })
+                    .collect();
                 self.run.gaps.push(Gap {
                     after_segment: before,
                     from_ns,
                     to_ns: first,
+                    stamps: across,
                 });
             }
             self.last = Some((index, last));
+        }
+        for (topic, (_, newest)) in stamps {
+            let kept = self.newest_stamps.entry(topic).or_insert(newest);
+            *kept = (*kept).max(newest);
         }
         self.run.segments.push(SegmentEnd {
             name: name.to_owned(),
@@ -934,12 +988,8 @@ pub fn read_run<E>(
         if i == 0 && !bytes.starts_with(mcap::MAGIC) {
             return Err(RunError::NotMcap(path.clone()));
         }
-        let mut channels = Channels::default();
-        run.read(&path.display().to_string(), &bytes, |record| {
-            channels.learn(&record);
-            each(&channels, record)
-        })
-        .map_err(RunError::Each)?;
+        run.read(&path.display().to_string(), &bytes, &mut each)
+            .map_err(RunError::Each)?;
     }
     Ok(run.finish())
 }

@@ -1479,3 +1479,69 @@ fn segments_are_created_beside_the_first_and_a_directory_is_refused() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A real-time gap says which messages are missing by their stamps, not
+/// by when they were logged: the killed recorder logged its last messages
+/// 300 ms after their stamps (starved of CPU), and the next segment's first
+/// ones were stamped before it began logging (queued while it started).
+#[test]
+fn a_gap_names_each_topics_missing_stamps_whatever_the_log_times() {
+    const MS: u64 = 1_000_000;
+    let tick = |t_ms: u64| Tick {
+        header: header(t_ms * MS, t_ms, "sim"),
+        step: t_ms,
+        period_ns: MS,
+    };
+    let command = |t_ms: u64| BaseCommand {
+        header: header(t_ms * MS, t_ms, "f1"),
+        ..BaseCommand::default()
+    };
+    // (tick stamps, command stamps, lag of the log time behind each stamp)
+    let segments = [
+        ((0..=400).step_by(100), (0..=300).step_by(100), 300),
+        ((900..=1200).step_by(100), (800..=1200).step_by(100), 0),
+    ];
+    let mut run = RunReader::new();
+    for (i, (ticks, commands, lag_ms)) in segments.into_iter().enumerate() {
+        let mut rec = Recording::new_segment(
+            Cursor::new(Vec::new()),
+            &setup(),
+            &RecordingOptions::default(),
+            i as u32,
+        )
+        .unwrap();
+        // The second segment starts logging at 1000 ms: what it heard first
+        // was stamped earlier.
+        for t in commands.clone() {
+            rec.record(
+                "f1/cmd",
+                &command(t),
+                (t + lag_ms).max(1000 * i as u64) * MS,
+            )
+            .unwrap();
+        }
+        for t in ticks.clone() {
+            rec.record(
+                "sim/clock",
+                &tick(t),
+                (t + lag_ms).max(1000 * i as u64) * MS,
+            )
+            .unwrap();
+        }
+        let (out, _) = rec.finish().unwrap();
+        let bytes = out.into_inner();
+        run.read(&format!("seg{i}"), &bytes, |_, _| {
+            Ok::<_, std::convert::Infallible>(())
+        })
+        .unwrap();
+    }
+    let run = run.finish();
+    let [gap] = run.gaps.as_slice() else {
+        panic!("gaps: {:?}", run.gaps);
+    };
+    // Log times: 700 ms (the last tick, 400 ms, logged 300 ms late) to 1000 ms.
+    assert_eq!((gap.from_ns, gap.to_ns), (700 * MS, 1000 * MS));
+    assert_eq!(gap.stamps_of("sim/clock"), Some((400 * MS, 900 * MS)));
+    assert_eq!(gap.stamps_of("f1/cmd"), Some((300 * MS, 800 * MS)));
+    assert_eq!(gap.stamps_of("f1/scan"), None);
+}

@@ -98,7 +98,7 @@ fuzz_target!(|data: &[u8]| {
         let (a, b) = rest.split_at(cut);
         let mut run = recorder::RunReader::new();
         for (name, bytes) in [("a", a), ("b", b)] {
-            let read = run.read(name, bytes, |_| Ok::<_, Infallible>(()));
+            let read = run.read(name, bytes, |_, _| Ok::<_, Infallible>(()));
             let Ok(_) = read;
         }
         let run = run.finish();
