@@ -471,6 +471,13 @@ fn stop_child(name: &str, child: &mut Child, grace: Duration) {
     if let Ok(Some(_)) = child.try_wait() {
         return;
     }
+    // An idle-priority child (the recorder) gets no CPU on a saturated
+    // machine: back to normal, or it could not finish within `grace`.
+    match interfaces::runtime::realtime::lift_idle_priority(child.id()) {
+        Ok(0) => {}
+        Ok(n) => tracing::debug!("{name}: {n} thread(s) back from idle priority to stop"),
+        Err(e) => tracing::debug!("{name} stops at idle priority ({e})"),
+    }
     let pid = child.id() as libc::pid_t;
     // SAFETY: plain kill(2) on our own, not yet reaped, child.
     unsafe { libc::kill(pid, libc::SIGINT) };

@@ -122,6 +122,42 @@ pub fn leave_idle_priority() -> Result<(), std::io::Error> {
     set_own_policy(libc::SCHED_OTHER)
 }
 
+/// Moves every thread of process `pid` that runs at `SCHED_IDLE` back to the
+/// normal policy; returns how many it moved. The launcher does this before it
+/// asks a process to stop: on a saturated CPU an idle-priority process gets
+/// no time at all, so it could not even see the signal, let alone finish its
+/// file, within the grace period. Needs the right to reschedule `pid` (the
+/// same user, and an RLIMIT_NICE that allows nice 0, or CAP_SYS_NICE); the
+/// first refusal is the error.
+pub fn lift_idle_priority(pid: u32) -> Result<usize, std::io::Error> {
+    let mut moved = 0;
+    for task in std::fs::read_dir(format!("/proc/{pid}/task"))? {
+        let Some(tid) = task?
+            .file_name()
+            .to_str()
+            .and_then(|t| t.parse::<libc::pid_t>().ok())
+        else {
+            continue;
+        };
+        // SAFETY: sched_getscheduler on a thread id; no pointers.
+        if unsafe { libc::sched_getscheduler(tid) } != libc::SCHED_IDLE {
+            continue;
+        }
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: sched_setscheduler on a thread id with a valid param.
+        if unsafe { libc::sched_setscheduler(tid, libc::SCHED_OTHER, &param) } != 0 {
+            let e = std::io::Error::last_os_error();
+            // A thread that ended meanwhile is not a refusal.
+            if e.raw_os_error() != Some(libc::ESRCH) {
+                return Err(e);
+            }
+            continue;
+        }
+        moved += 1;
+    }
+    Ok(moved)
+}
+
 /// The calling thread's scheduling policy (one without priorities: idle,
 /// normal). Per thread on Linux.
 fn set_own_policy(policy: libc::c_int) -> Result<(), std::io::Error> {
@@ -155,6 +191,37 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    /// Another thread's idle priority lifted from outside, by thread id, as
+    /// the launcher does for a child it is about to stop.
+    #[test]
+    fn idle_threads_of_a_process_are_lifted_from_outside() {
+        let (idle_tx, idle_rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let idle = std::thread::spawn(move || {
+            run_at_idle_priority().unwrap();
+            // SAFETY: gettid has no arguments.
+            idle_tx.send(unsafe { libc::gettid() }).unwrap();
+            done_rx.recv().unwrap();
+            // SAFETY: sched_getscheduler of this thread.
+            unsafe { libc::sched_getscheduler(0) }
+        });
+        let tid = idle_rx.recv().unwrap();
+        // SAFETY: sched_getscheduler on a live thread of this process.
+        assert_eq!(unsafe { libc::sched_getscheduler(tid) }, libc::SCHED_IDLE);
+        match lift_idle_priority(std::process::id()) {
+            Ok(moved) => {
+                assert!(moved >= 1, "no thread moved");
+                done_tx.send(()).unwrap();
+                assert_eq!(idle.join().unwrap(), libc::SCHED_OTHER);
+            }
+            Err(e) => {
+                assert_eq!(e.raw_os_error(), Some(libc::EPERM), "{e}");
+                done_tx.send(()).unwrap();
+                idle.join().unwrap();
+            }
+        }
     }
 
     #[test]
