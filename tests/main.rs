@@ -10,6 +10,7 @@
 mod support;
 
 mod bench;
+mod blind;
 mod bridge;
 mod check;
 mod distributed;

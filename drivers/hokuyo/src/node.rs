@@ -103,7 +103,9 @@ pub fn fill_laser_scan(scan: &Scan, params: &SensorParams, out: &mut LaserScan) 
     for (i, &value) in scan.values.iter().take(beams).enumerate() {
         let _ = match Distance::classify(value, params) {
             Distance::Range { mm } => out.set(i, mm as f32 / 1000.0, true),
-            Distance::Error { .. } | Distance::TooFar { .. } => out.set(i, 0.0, false),
+            // "No object" (code 1) and beyond DMAX: nothing there within range.
+            Distance::Error { code: 1 } | Distance::TooFar { .. } => out.set_clear(i),
+            Distance::Error { .. } => out.set(i, 0.0, false),
         };
     }
 }

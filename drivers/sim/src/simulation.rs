@@ -378,14 +378,21 @@ impl Simulation {
             // what the beam hit.
             let noise = gauss(&mut robot.streams.laser, laser.range_noise_stddev_m);
             let fails = rand::RngExt::random::<f64>(&mut robot.streams.laser) < failing;
-            let (range, valid) = match hit {
-                Some(d) if !fails => {
+            let _ = match hit {
+                _ if fails => out.set(beam, 0.0, false),
+                // No echo within range: clear (nothing there out to range_max).
+                None => out.set_clear(beam),
+                Some(d) => {
                     let r = d + noise;
-                    (r, r >= laser.range_min_m && r <= laser.range_max_m)
+                    if r >= laser.range_min_m && r <= laser.range_max_m {
+                        out.set(beam, r as f32, true)
+                    } else if r > laser.range_max_m {
+                        out.set_clear(beam)
+                    } else {
+                        out.set(beam, 0.0, false)
+                    }
                 }
-                _ => (0.0, false),
             };
-            let _ = out.set(beam, if valid { range as f32 } else { 0.0 }, valid);
         }
         true
     }

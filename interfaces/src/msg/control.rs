@@ -120,6 +120,9 @@ code_enum! {
         EmergencyStop = 7,
         /// An input or output was not finite.
         NonFinite = 8,
+        /// Too few laser beams see the sector ahead (failed beams, error
+        /// codes): blindness, not free space.
+        LaserBlind = 9,
     }
 }
 

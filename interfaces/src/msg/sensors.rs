@@ -21,9 +21,12 @@ const VALID_WORDS: usize = LaserScan::MAX_BEAMS.div_ceil(32);
 /// Beam `i < len()` points at `angle_min_rad + i · angle_increment_rad` in the laser
 /// frame (x forward, counter-clockwise positive) and was measured at
 /// `header.stamp_ns + i · time_increment_s`: the header stamp is the time of beam 0.
-/// A beam is either valid with a finite range, or invalid (no echo, error code,
-/// failed beam); an invalid beam's range is meaningless. Beams at and beyond `len()` are
-/// always zero and invalid, so the bytes of a message depend only on its content.
+/// A beam is either valid with a finite range, or invalid. An invalid beam is
+/// *clear* when its range is +∞: it saw no echo within `range_max_m`, so nothing
+/// is there out to that range (REP 117's convention); any other invalid beam (an
+/// error code, a failed beam) says nothing about what is there. Beams at and
+/// beyond `len()` are always zero and invalid, so the bytes of a message depend
+/// only on its content.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("echelon/LaserScan/v1")]
@@ -162,6 +165,24 @@ impl LaserScan {
     #[inline]
     pub fn is_valid(&self, i: usize) -> bool {
         i < self.len() && self.valid_bits[i / 32] & (1u32 << (i % 32)) != 0
+    }
+
+    /// Marks beam `i < len()` clear: no echo within `range_max_m`.
+    pub fn set_clear(&mut self, i: usize) -> Result<(), CapacityError> {
+        self.set(i, f32::INFINITY, false)
+    }
+
+    /// True if beam `i` exists and saw no echo within range (see the type's docs).
+    #[inline]
+    pub fn is_clear(&self, i: usize) -> bool {
+        i < self.len() && !self.is_valid(i) && self.ranges_m[i] == f32::INFINITY
+    }
+
+    /// True if beam `i` exists and says what is in its direction: an echo, or
+    /// none within range. A failed beam or an error code does not.
+    #[inline]
+    pub fn sees(&self, i: usize) -> bool {
+        self.is_valid(i) || self.is_clear(i)
     }
 
     /// The range of beam `i` if it exists and is valid.

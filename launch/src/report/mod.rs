@@ -35,7 +35,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use interfaces::geometry::{Pose2, angle_diff};
 use interfaces::msg::{
-    BaseCommand, FormationReference, GroundTruth, LeaderDetection, Message, RelativePoseEstimate,
+    BaseCommand, ControlStatus, FormationReference, GroundTruth, LeaderDetection, Message,
+    RelativePoseEstimate, StopReason,
 };
 use serde::Serialize;
 
@@ -64,6 +65,8 @@ pub struct Recording {
     pub first_segment: u32,
     pub truths: Vec<GroundTruth>,
     pub commands: BTreeMap<String, Vec<BaseCommand>>,
+    /// Each controller's `{r}/control_status`, by robot.
+    pub statuses: BTreeMap<String, Vec<ControlStatus>>,
     pub detections: BTreeMap<String, Vec<LeaderDetection>>,
     pub estimates: BTreeMap<String, Vec<RelativePoseEstimate>>,
     /// `fleet/reference` (chapter 3's virtual leader).
@@ -128,6 +131,7 @@ impl Recording {
                 .copied()
                 .collect(),
             commands: keep(&self.commands, &|m| inside(m.header.stamp_ns)),
+            statuses: keep(&self.statuses, &|m| inside(m.header.stamp_ns)),
             detections: keep(&self.detections, &|m| inside(m.header.stamp_ns)),
             estimates: keep(&self.estimates, &|m| inside(m.header.stamp_ns)),
             formation_references: self
@@ -246,6 +250,11 @@ fn take(rec: &mut Recording, channels: &recorder::Channels, record: mcap::record
                         rec.commands.entry(robot).or_default().push(m);
                     }
                 }
+                ControlStatus::TYPE_NAME => {
+                    if let (Some(robot), Some(m)) = (robot, decode::<ControlStatus>(&data)) {
+                        rec.statuses.entry(robot).or_default().push(m);
+                    }
+                }
                 LeaderDetection::TYPE_NAME => {
                     if let (Some(robot), Some(m)) = (robot, decode::<LeaderDetection>(&data)) {
                         rec.detections.entry(robot).or_default().push(m);
@@ -307,6 +316,11 @@ pub struct RobotReport {
     /// virtual-structure controller, else 1 m): the chattering measure of the
     /// Fig. 3.7 ablation (docs/algorithms.md §3), m/s.
     pub input_total_variation: Option<f64>,
+    /// How long its controller commanded a stop, s (from its control
+    /// status; `None` without one), and for which reasons
+    /// (`input_deadline_missed`, `infeasible`, `laser_blind`, …).
+    pub time_stopped_s: Option<f64>,
+    pub stopped_by: BTreeMap<String, f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -553,6 +567,11 @@ pub fn analyse(rec: &Recording) -> Report {
                 "{name}: no `reference` process with slot_along_m/slot_left_m: no formation error"
             ));
         }
+        if let Some(statuses) = rec.statuses.get(name) {
+            let stopped = stopped_time(statuses);
+            r.time_stopped_s = Some(stopped.values().fold(0.0, |a, b| a + b));
+            r.stopped_by = stopped;
+        }
         robots.insert(name.clone(), r);
     }
     let gaps: Vec<GapReport> = rec
@@ -622,6 +641,34 @@ pub fn analyse(rec: &Recording) -> Report {
         robots,
         missing,
     }
+}
+
+/// A status holds until the next one, for at most this long (a longer
+/// silence is missing data, not a stop).
+const STATUS_HOLD_MAX_NS: u64 = 500_000_000;
+
+/// Seconds of stop per reason (its snake-case name), each status held until
+/// the next (at most [`STATUS_HOLD_MAX_NS`]; the last one not at all).
+fn stopped_time(statuses: &[ControlStatus]) -> BTreeMap<String, f64> {
+    let mut out = BTreeMap::new();
+    for w in statuses.windows(2) {
+        // The names the messages' JSON uses (`input_deadline_missed`, …).
+        let reason = match w[0].stop_reason() {
+            Some(StopReason::NotStopped) => continue,
+            Some(reason) => serde_json::to_value(reason)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_else(|| format!("{reason:?}")),
+            None => "unknown".to_owned(),
+        };
+        let held = w[1]
+            .header
+            .stamp_ns
+            .saturating_sub(w[0].header.stamp_ns)
+            .min(STATUS_HOLD_MAX_NS);
+        *out.entry(reason).or_insert(0.0) += held as f64 * 1e-9;
+    }
+    out
 }
 
 /// Robots farther than this from every obstacle, on a path bent less than
@@ -976,7 +1023,7 @@ pub fn table(report: &Report) -> String {
         ));
     }
     out.push_str(&format!(
-        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8}\n",
+        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7}\n",
         "robot",
         "coll",
         "min obs",
@@ -990,11 +1037,12 @@ pub fn table(report: &Report) -> String {
         "losses",
         "reacq s",
         "est rmse",
-        "TV u"
+        "TV u",
+        "stop s"
     ));
     for (name, r) in &report.robots {
         out.push_str(&format!(
-            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8}\n",
+            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7}\n",
             name,
             r.collisions,
             fmt(r.min_obstacle_distance_m, 2),
@@ -1010,7 +1058,19 @@ pub fn table(report: &Report) -> String {
             fmt(r.max_reacquire_s, 1),
             fmt(r.estimator_rmse_m, 3),
             fmt(r.input_total_variation, 1),
+            fmt(r.time_stopped_s, 1),
         ));
+    }
+    for (name, r) in &report.robots {
+        if r.stopped_by.is_empty() {
+            continue;
+        }
+        let reasons: Vec<String> = r
+            .stopped_by
+            .iter()
+            .map(|(reason, s)| format!("{reason} {s:.1} s"))
+            .collect();
+        out.push_str(&format!("stopped: {name}: {}\n", reasons.join(", ")));
     }
     if let Some(l2) = report.lambda2_min {
         out.push_str(&format!("λ₂ of the communication graph: min {l2:.3}\n"));

@@ -19,8 +19,11 @@
 //! Every input is judged on stamps: missing, or older than `input_timeout_s`
 //! before t_k, and the controller commands a stop with
 //! `StopReason::InputDeadlineMissed`. In real time a silent trigger does the same
-//! at each deadline. Every subscriber is opened before the `{r}/cmd` publisher: the
-//! lockstep simulator starts stepping when it sees that publisher.
+//! at each deadline. A scan that sees too little of the sector ahead
+//! ([`crate::obstacle::Sight`]) is blindness, not free space: every strategy
+//! stops with `StopReason::LaserBlind` until a scan sees again. Every subscriber
+//! is opened before the `{r}/cmd` publisher: the lockstep simulator starts
+//! stepping when it sees that publisher.
 //!
 //! Inputs are met by the runtime's [`InputSync`]: the newest message not newer
 //! than t_k (docs/architecture.md §3), newer ones held for a later tick, and in lockstep
@@ -39,7 +42,7 @@ use interfaces::topic::names;
 
 use crate::flexible::{FlexibleController, Law, ReferenceInput};
 use crate::leader_follower::{self, LeaderFollower, Phase};
-use crate::obstacle::{Mask, mount_from_params, nearest_point};
+use crate::obstacle::{Mask, mount_from_params, sense};
 use crate::params::{ControllerParams, ParamsError, StrategyKind};
 use crate::virtual_structure::{FormationInput, Neighbour};
 
@@ -212,6 +215,7 @@ fn run_flexible(
     rt.ready();
 
     let mount = mount_from_params(params.laser_mount);
+    let sight = params.sight();
     let mask_radius = leader_mask_radius(placement, fp.mask_margin_m);
     tracing::info!(
         "flexible controller for {robot}: triggered by {}, stop after {} s of stale input",
@@ -252,7 +256,12 @@ fn run_flexible(
                 radius_m: mask_radius,
             }];
             let masks = if leader.is_some() { &mask[..] } else { &[] };
-            let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, masks);
+            let Ok(obstacle) = sense(scan_now, &mount, config.sensing_range_m, masks, &sight)
+            else {
+                controller.reset();
+                out.stop(t, StopReason::LaserBlind, status)?;
+                return Ok(Flow::Continue);
+            };
             status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
             if b.estop() {
                 controller.reset();
@@ -377,6 +386,7 @@ fn run_leader_follower(
     rt.ready();
 
     let mount = mount_from_params(params.laser_mount);
+    let sight = params.sight();
     let mask_radius = leader_mask_radius(placement, lp.mask_margin_m);
     let mut phase = Phase::Waiting;
     if let Some(c) = lp.conditions() {
@@ -417,7 +427,10 @@ fn run_leader_follower(
         let leader = follower.leader_body(&b.odom);
         let mask = [leader_follower_mask(leader, mask_radius)];
         let masks = if leader.is_some() { &mask[..] } else { &[] };
-        let obstacle = nearest_point(scan_now, &mount, lp.sensing_range_m, masks);
+        let Ok(obstacle) = sense(scan_now, &mount, lp.sensing_range_m, masks, &sight) else {
+            out.stop(t, StopReason::LaserBlind, status)?;
+            return Ok(());
+        };
         status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
         let step = follower.step(&leader_follower::Input {
             t_ns: t,
@@ -468,6 +481,7 @@ fn run_path(
     rt.ready();
 
     let mount = mount_from_params(params.laser_mount);
+    let sight = params.sight();
     let omega_max = placement.robot.limits.omega_max_radps;
     tracing::info!(
         "path controller for {robot}: {:.1} m at {} m/s through {} waypoints",
@@ -483,7 +497,10 @@ fn run_path(
             out.stop(t, StopReason::InputDeadlineMissed, status)?;
             return Ok(());
         };
-        let obstacle = nearest_point(scan_now, &mount, pp.sensing_range_m, &[]);
+        let Ok(obstacle) = sense(scan_now, &mount, pp.sensing_range_m, &[], &sight) else {
+            out.stop(t, StopReason::LaserBlind, status)?;
+            return Ok(());
+        };
         status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
         if !p.pose.is_finite() {
             out.stop(t, StopReason::NonFinite, status)?;
@@ -549,6 +566,7 @@ fn run_virtual_structure(
     rt.ready();
 
     let mount = mount_from_params(params.laser_mount);
+    let sight = params.sight();
     // Every robot of the formation is taken to be as big as this one (the thesis's
     // robots are all alike, §3.1).
     let mask_radius = placement.robot.radius_m + vp.mask_margin_m;
@@ -611,7 +629,10 @@ fn run_virtual_structure(
                 radius_m: mask_radius,
             });
         }
-        let obstacle = nearest_point(scan_now, &mount, config.sensing_range_m, &masks);
+        let Ok(obstacle) = sense(scan_now, &mount, config.sensing_range_m, &masks, &sight) else {
+            out.stop(t, StopReason::LaserBlind, status)?;
+            return Ok(());
+        };
         status.set_nearest_obstacle(obstacle.map(|o| o.to_msg()));
         let obstacle_g = obstacle.map(|o| p.pose.transform_point(o.position));
         let input = FormationInput {

@@ -8,7 +8,7 @@
 //! masked: points within a radius of them are not obstacles, since the
 //! inter-robot constraint already accounts for them (docs/algorithms.md §5, "Neighbours").
 
-use interfaces::geometry::Pose2;
+use interfaces::geometry::{Pose2, wrap_angle};
 use interfaces::msg::{LaserScan, Obstacle};
 
 /// A disc of the body frame whose laser points are ignored.
@@ -52,6 +52,62 @@ impl ObstaclePoint {
             bearing_rad: self.bearing_rad,
         }
     }
+}
+
+/// How much of the sector ahead the laser must see for the controller to move:
+/// a beam sees when it has an echo or saw none within range (clear); a failed
+/// beam or an error code does not. A scan that sees too little is not free
+/// space but blindness, and the controller stops (`StopReason::LaserBlind`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sight {
+    /// Half the sector's width about the body's x axis, where the robot drives
+    /// (rad).
+    pub half_width_rad: f64,
+    /// The share of the sector's beams that must see, in [0, 1].
+    pub min_seeing: f64,
+}
+
+/// The laser was blind in the sector ahead: `seeing` of its `beams` saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Blind {
+    pub seeing: usize,
+    pub beams: usize,
+}
+
+impl Sight {
+    /// Counts the beams of `scan` (mounted at `mount`) pointing into the sector,
+    /// and those of them that see; blind below the share (or with no beam in
+    /// the sector at all). Allocation-free.
+    pub fn check(&self, scan: &LaserScan, mount: &Pose2) -> Result<(), Blind> {
+        let (mut seeing, mut beams) = (0, 0);
+        for i in 0..scan.len() {
+            let bearing = wrap_angle(mount.theta + scan.angle_rad(i));
+            if bearing.abs() > self.half_width_rad {
+                continue;
+            }
+            beams += 1;
+            seeing += usize::from(scan.sees(i));
+        }
+        let blind = beams == 0 || (seeing as f64) < self.min_seeing * beams as f64;
+        if blind {
+            Err(Blind { seeing, beams })
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// The nearest obstacle point of `scan` ([`nearest_point`]), once the laser
+/// is known to see the sector ahead ([`Sight::check`]).
+pub fn sense(
+    scan: &LaserScan,
+    mount: &Pose2,
+    max_range_m: f64,
+    masks: &[Mask],
+    sight: &Sight,
+) -> Result<Option<ObstaclePoint>, Blind> {
+    sight.check(scan, mount)?;
+    Ok(nearest_point(scan, mount, max_range_m, masks))
 }
 
 /// The laser's pose on the base from `[x_m, y_m, yaw_deg]` (the manifest's form).
@@ -132,6 +188,61 @@ mod tests {
         assert!((o.distance_m - 1.5).abs() < 1e-6, "{o:?}"); // 0.01 < range_min
         assert!(nearest_point(&s, &Pose2::IDENTITY, 1.0, &[]).is_none());
         assert!(nearest_point(&scan(20.0, &[]), &Pose2::IDENTITY, 3.0, &[]).is_none());
+    }
+
+    /// Failed beams ahead are blindness, not free space; clear beams (no echo
+    /// within range) and beams behind the robot are not.
+    #[test]
+    fn a_scan_that_sees_too_little_ahead_is_blind() {
+        let sight = Sight {
+            half_width_rad: FRAC_PI_2,
+            min_seeing: 0.5,
+        };
+        let mount = Pose2::IDENTITY;
+        // Every beam failed: blind, with the count.
+        let mut s = scan(20.0, &[]);
+        for i in 0..181 {
+            s.set(i, 0.0, false).unwrap();
+        }
+        assert_eq!(
+            sense(&s, &mount, 3.0, &[], &sight),
+            Err(Blind {
+                seeing: 0,
+                beams: 181
+            })
+        );
+        // No echo anywhere (an open field): clear, not blind, and no obstacle.
+        for i in 0..181 {
+            s.set_clear(i).unwrap();
+        }
+        assert_eq!(sense(&s, &mount, 3.0, &[], &sight), Ok(None));
+        // 60 % failed: blind; 40 %: sees, and the nearest echo is found.
+        for i in 0..109 {
+            s.set(i, 0.0, false).unwrap();
+        }
+        assert!(sight.check(&s, &mount).is_err());
+        for i in 0..109 {
+            s.set_clear(i).unwrap();
+        }
+        for i in 0..72 {
+            s.set(i, 0.0, false).unwrap();
+        }
+        s.set(150, 1.0, true).unwrap();
+        let o = sense(&s, &mount, 3.0, &[], &sight).unwrap().unwrap();
+        assert!((o.distance_m - 1.0).abs() < 1e-6);
+        // A laser turned to look backwards has no beam ahead: blind.
+        let backwards = mount_from_params([0.0, 0.0, 180.0]);
+        let narrow = Sight {
+            half_width_rad: 0.5,
+            ..sight
+        };
+        assert_eq!(
+            narrow.check(&scan(20.0, &[]), &backwards),
+            Err(Blind {
+                seeing: 0,
+                beams: 0
+            })
+        );
     }
 
     #[test]

@@ -56,6 +56,17 @@ pub mod defaults {
     pub fn laser_mount() -> [f64; 3] {
         [0.13, 0.0, 0.0]
     }
+
+    /// The sector ahead the laser must see: the half-plane the robot drives
+    /// into.
+    pub fn laser_sector_deg() -> f64 {
+        180.0
+    }
+
+    /// Half of that sector's beams must see (an echo, or none within range).
+    pub fn laser_min_seeing() -> f64 {
+        0.5
+    }
 }
 
 /// `params` of a `controller` process.
@@ -69,6 +80,14 @@ pub struct ControllerParams {
     /// The laser's pose on the base, `[x_m, y_m, yaw_deg]`.
     #[serde(default = "defaults::laser_mount")]
     pub laser_mount: [f64; 3],
+    /// The full width of the sector ahead (about the body's x axis) whose
+    /// beams must see for the robot to move, degrees.
+    #[serde(default = "defaults::laser_sector_deg")]
+    pub laser_sector_deg: f64,
+    /// The share of that sector's beams that must see (an echo, or none
+    /// within range); fewer, and the robot stops as `laser_blind`.
+    #[serde(default = "defaults::laser_min_seeing")]
+    pub laser_min_seeing: f64,
     /// Parameters of `strategy = "flexible"` (all optional).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flexible: Option<FlexibleParams>,
@@ -651,12 +670,32 @@ fn non_negative(key: &'static str, value: f64) -> Result<(), ParamsError> {
 impl ControllerParams {
     /// Checks everything that can be checked without the robot: ranges, the path,
     /// and that only the chosen strategy's table is given.
+    /// What the laser must see ahead for the robot to move.
+    pub fn sight(&self) -> crate::obstacle::Sight {
+        crate::obstacle::Sight {
+            half_width_rad: (self.laser_sector_deg / 2.0).to_radians(),
+            min_seeing: self.laser_min_seeing,
+        }
+    }
+
     pub fn validate(&self) -> Result<(), ParamsError> {
         positive("input_timeout_s", self.input_timeout_s)?;
         for (i, v) in self.laser_mount.iter().enumerate() {
             const KEYS: [&str; 3] = ["laser_mount[0]", "laser_mount[1]", "laser_mount[2]"];
             require(v.is_finite(), KEYS[i], "finite", *v)?;
         }
+        require(
+            self.laser_sector_deg > 0.0 && self.laser_sector_deg <= 360.0,
+            "laser_sector_deg",
+            "in (0, 360]",
+            self.laser_sector_deg,
+        )?;
+        require(
+            (0.0..=1.0).contains(&self.laser_min_seeing),
+            "laser_min_seeing",
+            "in [0, 1]",
+            self.laser_min_seeing,
+        )?;
         // Only the chosen strategy's table may be given.
         let tables = [
             ("flexible", self.flexible.is_some(), StrategyKind::Flexible),
