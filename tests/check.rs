@@ -324,6 +324,66 @@ fn whole_stack_checks_give_the_line_of_the_table_at_fault() {
     }
 }
 
+// --- Issue 20, item 3: safety radii smaller than the bodies -------------------
+
+/// A controller whose safety radius is below what the URDF footprints need is
+/// refused at the line of its table, with the value, the minimum and where that
+/// comes from; at the minimum it passes.
+#[test]
+fn a_safety_radius_below_the_bodies_is_refused_with_the_numbers_and_the_line() {
+    let dir = scratch("radii");
+    let urdf = support::repo()
+        .join("robots/p3at.urdf")
+        .display()
+        .to_string();
+    let robots = format!(
+        "name = \"radii\"\n[robots.leader]\nurdf = \"{urdf}\"\nrole = \"leader\"\n[robots.f1]\nurdf = \"{urdf}\"\nleader = \"leader\"\n[process.lead]\nkind = \"controller\"\nrobot = \"leader\"\nparams = {{ strategy = \"path\", path = {{ waypoints = [[0.0, 0.0], [5.0, 0.0]] }} }}\n"
+    );
+    let cases = [
+        (
+            "r_n below two bodies",
+            "[process.f1]\nkind = \"controller\"\nrobot = \"f1\"\n[process.f1.params]\nstrategy = \"flexible\"\nflexible = { r_n_m = 0.5 }\n",
+            "flexible = { r_n_m = 0.5 }",
+            "f1's controller flexible.r_n_m = 0.5 m is below 0.804 m, the sum of the circumscribed radii of f1's and leader's bodies, p3at.urdf's footprint (0.626 x 0.505 m about the base origin: 0.402 m each)",
+        ),
+        (
+            "r_o below one body",
+            "[process.f1]\nkind = \"controller\"\nrobot = \"f1\"\n[process.f1.params]\nstrategy = \"flexible\"\nflexible = { r_o_m = 0.3, r_n_m = 0.9 }\n",
+            "flexible = { r_o_m = 0.3, r_n_m = 0.9 }",
+            "f1's controller flexible.r_o_m = 0.3 m is below 0.402 m, the circumscribed radius of f1's body",
+        ),
+        (
+            "chapter 4's rho_safe below one body",
+            "[process.f1]\nkind = \"controller\"\nrobot = \"f1\"\n[process.f1.params]\nstrategy = \"leader_follower\"\nleader_follower = { rho_safe_m = 0.35 }\n",
+            "leader_follower = { rho_safe_m = 0.35 }",
+            "f1's controller leader_follower.rho_safe_m = 0.35 m is below 0.402 m",
+        ),
+    ];
+    for (what, controller, line_text, want) in cases {
+        let text = format!("{robots}{controller}");
+        let manifest = dir.join("m.toml");
+        std::fs::write(&manifest, &text).unwrap();
+        let message = refused(&manifest, &[]);
+        let line = line_of(&text, line_text);
+        assert!(
+            message.contains(&format!("m.toml:{line}: ")),
+            "{what}: want line {line} in:\n{message}"
+        );
+        assert!(
+            message.contains(want),
+            "{what}: want {want:?} in:\n{message}"
+        );
+    }
+    // At the minimum (and above), the same stack passes.
+    let text = format!(
+        "{robots}[process.f1]\nkind = \"controller\"\nrobot = \"f1\"\nparams = {{ strategy = \"flexible\", flexible = {{ r_n_m = 0.81 }} }}\n"
+    );
+    let manifest = dir.join("ok.toml");
+    std::fs::write(&manifest, &text).unwrap();
+    let output = echelon(&["check", manifest.to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+}
+
 #[test]
 fn a_long_name_is_echoed_once_and_clipped() {
     let dir = scratch("long");

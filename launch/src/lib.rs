@@ -10,7 +10,7 @@
 //! | command | module | what it does |
 //! |---|---|---|
 //! | `launch FILE` | [`supervisor`], [`recording`] | starts, supervises and stops a manifest's processes (docs/architecture.md §5) |
-//! | `check FILE` | [`manifest`], [`chapter4`], [`flexibility`] | validates a manifest and its topic graph, and the thesis's parameter conditions, starting nothing |
+//! | `check FILE` | [`manifest`], [`chapter4`], [`flexibility`], [`radii`] | validates a manifest and its topic graph, and the thesis's parameter conditions, starting nothing |
 //! | `node KIND` | [`node`], [`registry`] | runs one process of a stack |
 //! | `topics`, `echo` | [`introspect`] | a running stack's topics, and the messages of one |
 //! | `report RUN.mcap` | [`report`] | the thesis's metrics and figures from a recording (docs/algorithms.md §6) |
@@ -28,6 +28,7 @@ pub mod flexibility;
 pub mod introspect;
 pub mod manifest;
 pub mod node;
+pub mod radii;
 pub mod recording;
 pub mod registry;
 pub mod replay;

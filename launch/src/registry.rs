@@ -334,6 +334,10 @@ pub const KINDS: &[NodeKind] = &[
                     &["process", &process.name, "params", "virtual_structure"],
                     e,
                 )
+            })?;
+            crate::radii::check_controller(manifest, process).map_err(|e| StackIssue {
+                key: Some(e.key(process)),
+                error: e.into(),
             })
         }),
         ports: controller_ports,
@@ -869,7 +873,8 @@ pub fn check_stack(manifest: &Manifest) -> Result<Vec<ManifestError>, ManifestEr
         }
     }
     let nodes = stack_nodes(manifest)?;
-    let warnings = stack::check(manifest, &nodes)?;
+    let mut warnings = stack::check(manifest, &nodes)?;
+    warnings.extend(crate::radii::warnings(manifest));
     let needed = stack::shared_memory_bytes(&nodes);
     let dir = interfaces::runtime::Domain::SHARED_MEMORY_DIR;
     match interfaces::runtime::Domain::shared_memory_free_bytes() {

@@ -55,13 +55,11 @@ pub fn placement(
             .as_ref()
             .with_context(|| format!("robot {name}: its `urdf` gives its kinematics and limits"))?;
         let model = sim::robot::load_robot(urdf)?;
-        let fp = model.footprint;
-        let radius_m = (fp.center_x_m.abs() + fp.length_m / 2.0).hypot(fp.width_m / 2.0);
         Ok(interfaces::runtime::RobotInfo {
             name: name.to_owned(),
             drive: model.drive,
             limits: model.limits,
-            radius_m,
+            radius_m: model.footprint.circumscribed_radius_m(),
         })
     };
     let robot = info(name)?;
@@ -139,9 +137,7 @@ pub fn recording_setup(manifest: &Manifest) -> Result<recorder::RecordingSetup> 
             let model = sim::robot::load_robot(urdf)?;
             frames.laser_mount = model.laser.map(|l| l.mount);
             frames.camera_mount = model.camera.map(|c| c.mount);
-            let fp = model.footprint;
-            frames.body_radius_m =
-                Some((fp.center_x_m.abs() + fp.length_m / 2.0).hypot(fp.width_m / 2.0));
+            frames.body_radius_m = Some(model.footprint.circumscribed_radius_m());
         }
         robots.push(frames);
     }

@@ -1244,6 +1244,31 @@ mod tests {
     }
 
     #[test]
+    fn the_footprint_radius_is_the_farthest_corner_from_the_base_origin() {
+        // The shipped box: 0.626 x 0.505 m centred on the axles, √(0.313² + 0.2525²).
+        let shipped = model(SHIPPED).footprint.circumscribed_radius_m();
+        close(shipped, 0.402_150, 1e-6);
+        // A box 0.8 x 0.6 m whose centre is 0.1 m ahead of the base origin: the
+        // front corners are farthest, at √(0.5² + 0.3²).
+        let ahead = edit(
+            "<collision>\n      <origin xyz=\"0 0 0.16\" rpy=\"0 0 0\"/>\n      <geometry><box size=\"0.626 0.505 0.22\"/>",
+            "<collision>\n      <origin xyz=\"0.1 0 0.16\" rpy=\"0 0 0\"/>\n      <geometry><box size=\"0.8 0.6 0.22\"/>",
+        );
+        close(
+            model(&ahead).footprint.circumscribed_radius_m(),
+            0.5f64.hypot(0.3),
+            1e-12,
+        );
+        // Behind the origin reaches as far as ahead of it.
+        let behind = ahead.replace("xyz=\"0.1 0 0.16\"", "xyz=\"-0.1 0 0.16\"");
+        close(
+            model(&behind).footprint.circumscribed_radius_m(),
+            0.5f64.hypot(0.3),
+            1e-12,
+        );
+    }
+
+    #[test]
     fn limits_are_within_what_the_wheels_allow() {
         // The file's own consistency, spelled out: <limit velocity> × r ≥ v_max
         // and 2 v_wheel / track ≥ ω_max.

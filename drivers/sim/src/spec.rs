@@ -15,6 +15,18 @@ pub struct Footprint {
     pub center_x_m: f64,
 }
 
+impl Footprint {
+    /// The radius of the smallest circle about the base origin that holds the
+    /// box (its farthest corner): the body's reach in any heading. The
+    /// controllers measure distances from the base origin, to another robot's
+    /// base origin (d_n) or to an obstacle's surface (d_o), so this is the least
+    /// safe obstacle distance, and two of them summed the least safe distance
+    /// between two robots.
+    pub fn circumscribed_radius_m(&self) -> f64 {
+        (self.center_x_m.abs() + self.length_m / 2.0).hypot(self.width_m / 2.0)
+    }
+}
+
 /// A planar laser scanner (the Hokuyo UTM-30LX on the P3-AT).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LaserSpec {
