@@ -20,6 +20,7 @@ mod hokuyo;
 mod leader_follower;
 mod pioneer;
 mod record;
+mod recovery;
 mod scenario;
 mod sim;
 mod spine;

@@ -123,6 +123,9 @@ code_enum! {
         /// Too few laser beams see the sector ahead (failed beams, error
         /// codes): blindness, not free space.
         LaserBlind = 9,
+        /// A safety stop the recovery could not get the robot out of within
+        /// its time: standing until the way is free.
+        Trapped = 10,
     }
 }
 
@@ -179,6 +182,8 @@ impl ControlStatus {
     pub const OBSTACLE_PRESENT: u32 = 1 << 1;
     /// The command was changed by saturation to the robot's limits.
     pub const SATURATED: u32 = 1 << 2;
+    /// The command is the recovery's from a safety stop, not a law's.
+    pub const RECOVERING: u32 = 1 << 3;
 
     /// Strategy `stopped`, nothing else known.
     pub const fn empty() -> Self {
@@ -273,6 +278,9 @@ impl ControlStatus {
     }
     pub fn set_saturated(&mut self, on: bool) {
         bits::set(&mut self.flags, Self::SATURATED, on);
+    }
+    pub fn set_recovering(&mut self, on: bool) {
+        bits::set(&mut self.flags, Self::RECOVERING, on);
     }
 }
 

@@ -44,6 +44,7 @@ pub mod node;
 pub mod obstacle;
 pub mod params;
 pub mod path;
+pub mod recovery;
 pub mod virtual_structure;
 
 pub use node::{ControllerError, run};

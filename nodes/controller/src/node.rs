@@ -44,6 +44,7 @@ use crate::flexible::{FlexibleController, Law, ReferenceInput};
 use crate::leader_follower::{self, LeaderFollower, Phase};
 use crate::obstacle::{Mask, mount_from_params, sense};
 use crate::params::{ControllerParams, ParamsError, StrategyKind};
+use crate::recovery::{Hazard, Recovering, Recovery};
 use crate::virtual_structure::{FormationInput, Neighbour};
 
 #[derive(Debug, thiserror::Error)]
@@ -110,7 +111,13 @@ impl Outputs {
     ) -> Result<(), RuntimeError> {
         let command = self.limits.saturate(velocity);
         status.set_saturated(command != velocity);
-        let reason = status.stop_reason().unwrap_or(StopReason::NotStopped);
+        // A recovery's motion belongs to the safety stop it gets the robot
+        // out of: one episode in the log, however its steps alternate.
+        let reason = if status.flags() & ControlStatus::RECOVERING != 0 {
+            StopReason::Infeasible
+        } else {
+            status.stop_reason().unwrap_or(StopReason::NotStopped)
+        };
         if reason != self.logged {
             if reason == StopReason::NotStopped {
                 tracing::info!("controlling again (t = {:.3} s)", stamp_ns as f64 * 1e-9);
@@ -146,6 +153,25 @@ impl Outputs {
     }
 
     /// A stop for `reason`, with whatever `status` already says.
+    /// A safety stop's step: the recovery's motion (flagged), a stop while
+    /// it waits or finds no safe motion (`Infeasible`), or `Trapped` once it
+    /// gave up.
+    fn recover(
+        &mut self,
+        stamp_ns: u64,
+        recovering: Recovering,
+        mut status: ControlStatus,
+    ) -> Result<(), RuntimeError> {
+        match recovering {
+            Recovering::Move(velocity) => {
+                status.set_recovering(true);
+                self.send_finite(stamp_ns, velocity, status)
+            }
+            Recovering::Stand => self.stop(stamp_ns, StopReason::Infeasible, status),
+            Recovering::GaveUp => self.stop(stamp_ns, StopReason::Trapped, status),
+        }
+    }
+
     fn stop(
         &mut self,
         stamp_ns: u64,
@@ -199,6 +225,11 @@ fn run_flexible(
     let fp = params.flexible_params();
     let config = fp.config()?;
     let mut controller = FlexibleController::new(config);
+    let mut recovery = Recovery::new(params.recovery, placement.robot.radius_m);
+    let leader_radius = placement
+        .leader
+        .as_ref()
+        .map_or(placement.robot.radius_m, |l| l.radius_m);
     let robot = placement.robot.name.as_str();
     let timeout = Duration::from_secs_f64(params.input_timeout_s);
     let timeout_ns = timeout.as_nanos() as u64;
@@ -298,8 +329,16 @@ fn run_flexible(
             }
             let step = controller.step(t, &input, b.odom, constraints);
             if step.law == Law::Stop {
-                out.stop(t, StopReason::Infeasible, status)?;
-            } else if !finite(step.velocity) {
+                let hazards = leader.map(|position| Hazard {
+                    position,
+                    radius_m: leader_radius,
+                });
+                let hazards = hazards.as_slice();
+                out.recover(t, recovery.step(t, hazards, scan_now, &mount), status)?;
+                return Ok(Flow::Continue);
+            }
+            recovery.feasible();
+            if !finite(step.velocity) {
                 controller.reset();
                 out.stop(t, StopReason::NonFinite, status)?;
             } else {
@@ -527,6 +566,9 @@ fn run_virtual_structure(
         .clone()
         .ok_or(ParamsError::MissingVirtualStructure)?;
     let config = vp.config()?;
+    let mut recovery = Recovery::new(params.recovery, placement.robot.radius_m);
+    // The other robots as hazards for the recovery (allocated once).
+    let mut hazards: Vec<Hazard> = Vec::with_capacity(vp.slots.len());
     let formation = vp.formation()?;
     let robot = placement.robot.name.as_str();
     let me = formation.index(robot).ok_or_else(|| ParamsError::Invalid {
@@ -644,8 +686,14 @@ fn run_virtual_structure(
         status.set_constraints(Some((step.constraints.g, step.constraints.w)));
         status.set_region(step.zone.region());
         if step.zone == crate::constraints::Zone::Violated {
-            out.stop(t, StopReason::Infeasible, status)?;
+            hazards.clear();
+            hazards.extend(neighbours.iter().map(|n| Hazard {
+                position: p.pose.inverse_transform_point(n.position),
+                radius_m: placement.robot.radius_m,
+            }));
+            out.recover(t, recovery.step(t, &hazards, scan_now, &mount), status)?;
         } else {
+            recovery.feasible();
             out.send_finite(t, step.velocity, status)?;
         }
         Ok(())

@@ -88,6 +88,9 @@ pub struct ControllerParams {
     /// within range); fewer, and the robot stops as `laser_blind`.
     #[serde(default = "defaults::laser_min_seeing")]
     pub laser_min_seeing: f64,
+    /// The way out of a safety stop (flexible and virtual_structure).
+    #[serde(default)]
+    pub recovery: crate::recovery::RecoveryParams,
     /// Parameters of `strategy = "flexible"` (all optional).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub flexible: Option<FlexibleParams>,
@@ -695,6 +698,22 @@ impl ControllerParams {
             "laser_min_seeing",
             "in [0, 1]",
             self.laser_min_seeing,
+        )?;
+        let r = &self.recovery;
+        for (key, value) in [
+            ("recovery.after_s", r.after_s),
+            ("recovery.max_s", r.max_s),
+            ("recovery.turn_rate_radps", r.turn_rate_radps),
+            ("recovery.speed_mps", r.speed_mps),
+            ("recovery.hazard_range_m", r.hazard_range_m),
+        ] {
+            positive(key, value)?;
+        }
+        require(
+            r.clearance_m >= 0.0 && r.clearance_m.is_finite(),
+            "recovery.clearance_m",
+            ">= 0 and finite",
+            r.clearance_m,
         )?;
         // Only the chosen strategy's table may be given.
         let tables = [
