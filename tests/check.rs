@@ -542,6 +542,40 @@ fn an_input_that_is_only_sampled_is_a_warning() {
     );
 }
 
+/// A chapter 3 reference faster than the robots can follow (a virtual leader
+/// at 0.8 m/s for P3-ATs of v̄ = 1.2 m/s once left a robot 1.1 m behind its
+/// slot to the end) is warned, robot by robot, at its controller's line,
+/// with the numbers; Table 3.1's own reference is not.
+#[test]
+fn a_reference_faster_than_the_robots_can_follow_is_warned_with_the_numbers() {
+    let manifest = support::repo().join("launch/sim/virtual_structure.toml");
+    let path = manifest.to_str().unwrap();
+    let shipped = stderr(&echelon(&["check", path]));
+    assert!(!shipped.contains("cannot close"), "{shipped}");
+    let output = echelon(&[
+        "check",
+        path,
+        "--set",
+        "process.virtual-leader.params.v_mps={ mean = 0.8, amplitude = 0.0, frequency_radps = 0.1 }",
+    ]);
+    let text = stderr(&output);
+    assert!(output.status.success(), "{text}");
+    let line = line_of(
+        &std::fs::read_to_string(&manifest).unwrap(),
+        "[process.r1-controller.params]",
+    );
+    let warning = text
+        .lines()
+        .find(|l| l.contains("r1 cannot close an error to its slot"))
+        .unwrap_or_else(|| panic!("no warning for r1: {text}"));
+    assert!(
+        warning.contains(&format!("virtual_structure.toml:{line}:"))
+            && warning.contains("0.80 m/s")
+            && warning.contains("v̄ = 1.20 m/s"),
+        "{warning}"
+    );
+}
+
 // --- Item 9: limits --------------------------------------------------------------
 
 #[test]

@@ -30,6 +30,7 @@ pub mod manifest;
 pub mod node;
 pub mod radii;
 pub mod recording;
+pub mod reference_speed;
 pub mod registry;
 pub mod replay;
 pub mod report;

@@ -875,6 +875,7 @@ pub fn check_stack(manifest: &Manifest) -> Result<Vec<ManifestError>, ManifestEr
     let nodes = stack_nodes(manifest)?;
     let mut warnings = stack::check(manifest, &nodes)?;
     warnings.extend(crate::radii::warnings(manifest));
+    warnings.extend(crate::reference_speed::warnings(manifest));
     let needed = stack::shared_memory_bytes(&nodes);
     let dir = interfaces::runtime::Domain::SHARED_MEMORY_DIR;
     match interfaces::runtime::Domain::shared_memory_free_bytes() {
