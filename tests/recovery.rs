@@ -67,6 +67,17 @@ fn a_follower_stopped_inside_r_o_gets_itself_out_and_takes_its_slot() {
         "f1 came {:?} m from an obstacle",
         f1.min_obstacle_distance_m
     );
+    let longest = longest_stall_s(f1);
+    assert!(longest < 10.0, "f1 stalled for {longest:.1} s");
+}
+
+fn longest_stall_s(r: &echelon::report::RobotReport) -> f64 {
+    r.stalls
+        .as_ref()
+        .expect("a follower has stalls")
+        .iter()
+        .map(|s| s.to_s - s.from_s)
+        .fold(0.0, f64::max)
 }
 
 /// The thesis's behaviour for the ablation: the stop lasts.
@@ -90,4 +101,8 @@ fn without_recovery_the_follower_stands_inside_r_o() {
             .iter()
             .all(|s| s.flags() & ControlStatus::RECOVERING == 0)
     );
+    // The report names it: one stall, to the end of the run.
+    let report = echelon::report::analyse(&recording);
+    let longest = longest_stall_s(&report.robots["f1"]);
+    assert!(longest > 10.0, "f1's stall: {longest:.1} s");
 }

@@ -321,6 +321,71 @@ pub struct RobotReport {
     /// (`input_deadline_missed`, `infeasible`, `laser_blind`, …).
     pub time_stopped_s: Option<f64>,
     pub stopped_by: BTreeMap<String, f64>,
+    /// Stretches of at least [`STALL_MIN_S`] with the formation error above
+    /// [`STALL_ERROR_M`] and no progress toward the slot (the error not
+    /// [`STALL_PROGRESS_M`] below where the stretch began); `None` for a
+    /// robot without a formation error.
+    pub stalls: Option<Vec<StallReport>>,
+}
+
+/// One stall of a robot: when, and where it began (world frame, m).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct StallReport {
+    pub from_s: f64,
+    pub to_s: f64,
+    pub at: [f64; 2],
+}
+
+/// A stall lasts at least this long, s.
+pub const STALL_MIN_S: f64 = 3.0;
+/// ... with the formation error above this, m.
+pub const STALL_ERROR_M: f64 = 0.5;
+/// ... and never this much below the error it began with, m.
+pub const STALL_PROGRESS_M: f64 = 0.1;
+
+/// The stalls of robot `i` from its formation-error samples (see
+/// [`RobotReport::stalls`]).
+fn stalls(
+    rec: &Recording,
+    i: usize,
+    samples: &[(f64, f64, bool)],
+    time: &dyn Fn(u64) -> f64,
+) -> Vec<StallReport> {
+    // Where the robot was at each sample's time (the samples are a subset of
+    // the truths, in order, at the same times).
+    let mut positions = rec.truths.iter().filter_map(|t| {
+        t.robot(i)
+            .map(|m| (time(t.header.stamp_ns), [m.pose.x, m.pose.y]))
+    });
+    let mut out = Vec::new();
+    // The open stretch: (start time, error then, where).
+    let mut open: Option<(f64, f64, [f64; 2])> = None;
+    let mut last_t = 0.0;
+    let mut close = |open: &mut Option<(f64, f64, [f64; 2])>, to_s: f64| {
+        if let Some((from_s, _, at)) = open.take()
+            && to_s - from_s >= STALL_MIN_S
+        {
+            out.push(StallReport { from_s, to_s, at });
+        }
+    };
+    for &(t, e, _) in samples {
+        let at = positions
+            .by_ref()
+            .find(|(pt, _)| *pt >= t)
+            .map_or([f64::NAN; 2], |(_, p)| p);
+        match open {
+            _ if e <= STALL_ERROR_M => close(&mut open, last_t),
+            Some((_, e0, _)) if e < e0 - STALL_PROGRESS_M => {
+                close(&mut open, last_t);
+                open = Some((t, e, at));
+            }
+            None => open = Some((t, e, at)),
+            Some(_) => {}
+        }
+        last_t = t;
+    }
+    close(&mut open, last_t);
+    out
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -528,6 +593,7 @@ pub fn analyse(rec: &Recording) -> Report {
         if let Some(slot) = structure.as_ref().and_then(|s| s.slots.get(name)) {
             let samples = tracking_samples(rec, scene.as_ref(), i, *slot, &time);
             formation(&mut r, &samples);
+            r.stalls = Some(stalls(rec, i, &samples, &time));
         }
         if let Some(dets) = rec.detections.get(name) {
             let (events, longest) = losses(
@@ -562,6 +628,7 @@ pub fn analyse(rec: &Recording) -> Report {
             .and_then(|li| error_samples(rec, scene.as_ref(), i, li, name, targets, &time))
         {
             formation(&mut r, &samples);
+            r.stalls = Some(stalls(rec, i, &samples, &time));
         } else if leaders.contains_key(name) {
             missing.push(format!(
                 "{name}: no `reference` process with slot_along_m/slot_left_m: no formation error"
@@ -1023,7 +1090,7 @@ pub fn table(report: &Report) -> String {
         ));
     }
     out.push_str(&format!(
-        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7}\n",
+        "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7} {:>9}\n",
         "robot",
         "coll",
         "min obs",
@@ -1038,11 +1105,12 @@ pub fn table(report: &Report) -> String {
         "reacq s",
         "est rmse",
         "TV u",
-        "stop s"
+        "stop s",
+        "stalls"
     ));
     for (name, r) in &report.robots {
         out.push_str(&format!(
-            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7}\n",
+            "{:<10} {:>5} {:>9} {:>9} {:>7} {:>7} {:>9} {:>9} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>7} {:>9}\n",
             name,
             r.collisions,
             fmt(r.min_obstacle_distance_m, 2),
@@ -1059,6 +1127,13 @@ pub fn table(report: &Report) -> String {
             fmt(r.estimator_rmse_m, 3),
             fmt(r.input_total_variation, 1),
             fmt(r.time_stopped_s, 1),
+            r.stalls.as_ref().map_or_else(
+                || "-".to_owned(),
+                |s| match s.iter().map(|s| s.to_s - s.from_s).reduce(f64::max) {
+                    Some(longest) => format!("{}/{longest:.1}", s.len()),
+                    None => "0".to_owned(),
+                }
+            ),
         ));
     }
     for (name, r) in &report.robots {
@@ -1071,6 +1146,14 @@ pub fn table(report: &Report) -> String {
             .map(|(reason, s)| format!("{reason} {s:.1} s"))
             .collect();
         out.push_str(&format!("stopped: {name}: {}\n", reasons.join(", ")));
+    }
+    for (name, r) in &report.robots {
+        for stall in r.stalls.iter().flatten() {
+            out.push_str(&format!(
+                "stall: {name}: {:.1}–{:.1} s at ({:.1}, {:.1}): the error stayed above {STALL_ERROR_M} m and did not shrink\n",
+                stall.from_s, stall.to_s, stall.at[0], stall.at[1]
+            ));
+        }
     }
     if let Some(l2) = report.lambda2_min {
         out.push_str(&format!("λ₂ of the communication graph: min {l2:.3}\n"));
@@ -1424,6 +1507,48 @@ mod tests {
             report.missing
         );
         assert!(table(&report).contains("lost: 2 ground truth(s)"));
+    }
+
+    /// A stall is a stretch of error above 0.5 m that does not shrink, for
+    /// 3 s or more; an error that shrinks steadily, or is small, is none.
+    #[test]
+    fn stalls_are_large_errors_that_do_not_shrink() {
+        use interfaces::msg::Header;
+        use interfaces::robot_model::BodyVelocity;
+        let rec = Recording {
+            truths: (0..100)
+                .map(|k| {
+                    let mut t = GroundTruth::empty();
+                    t.header = Header::new(k * 100_000_000);
+                    t.push(
+                        Pose2::new(k as f64 * 0.01, 0.0, 0.0),
+                        BodyVelocity::default(),
+                        false,
+                    )
+                    .unwrap();
+                    t
+                })
+                .collect(),
+            ..Recording::default()
+        };
+        let time = |ns: u64| ns as f64 * 1e-9;
+        let samples = |error: &dyn Fn(f64) -> f64| -> Vec<(f64, f64, bool)> {
+            (0..100)
+                .map(|k| (k as f64 * 0.1, error(k as f64 * 0.1), true))
+                .collect()
+        };
+        // Held at 1 m from 2 s to 7 s, then converging.
+        let held = samples(&|t| if (2.0..7.0).contains(&t) { 1.0 } else { 0.1 });
+        let found = stalls(&rec, 0, &held, &time);
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!((found[0].from_s - 2.0).abs() < 1e-9 && (found[0].to_s - 6.9).abs() < 1e-9);
+        assert!((found[0].at[0] - 0.2).abs() < 1e-9, "{found:?}");
+        // Large but shrinking by 0.5 m/s: progress, no stall.
+        let shrinking = samples(&|t| 5.0 - 0.5 * t);
+        assert!(stalls(&rec, 0, &shrinking, &time).is_empty());
+        // Held for only 2 s: none.
+        let brief = samples(&|t| if (2.0..4.0).contains(&t) { 1.0 } else { 0.1 });
+        assert!(stalls(&rec, 0, &brief, &time).is_empty());
     }
 
     #[test]
