@@ -235,6 +235,57 @@ fn check_reports_4_10_with_both_xi_alpha_and_warns_for_table_4_1() {
     assert!(stderr.contains("f2-controller: (4.10)"), "{stderr}");
 }
 
+/// Away from Table 4.1's ρ_d = 1.5 m, α_d = 0 (ρ_d = 2.2 m, α_d = 15°, where a
+/// follower once lost its leader), `check` says which conditions fail with
+/// the configured gains and suggests gains that satisfy them; with the
+/// suggested gains, `check` has nothing left to warn about for that robot.
+#[test]
+fn check_suggests_gains_that_satisfy_theorem_4_1_away_from_table_4_1() {
+    let manifest = support::repo().join("launch/sim/leader_follower.toml");
+    let check = |extra: &[String]| {
+        let mut command = std::process::Command::new(support::echelon());
+        command.arg("check").arg(&manifest);
+        for set in ["rho_d_m=2.2", "alpha_d_deg=15.0"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain(extra.iter().cloned())
+        {
+            command.arg("--set").arg(format!(
+                "process.f1-controller.params.leader_follower.{set}"
+            ));
+        }
+        let out = command.output().unwrap();
+        assert!(out.status.success());
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    };
+    let text = check(&[]);
+    // The suggested value of `gain` on f1's line of condition `which`.
+    let suggested = |which: &str, gain: &str| -> f64 {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("f1-controller") && l.contains(which) && l.contains("FAILS"))
+            .unwrap_or_else(|| panic!("no failing {which} for f1: {text}"));
+        let marker = format!("e.g. {gain} = ");
+        let at = line
+            .find(&marker)
+            .unwrap_or_else(|| panic!("no suggestion: {line}"))
+            + marker.len();
+        line[at..].trim_end_matches(')').parse().unwrap()
+    };
+    let k_alpha = suggested("(corrected)", "k_α");
+    let k_ao = suggested("k_αo ≤", "k_αo");
+    let fixed = check(&[format!("k_alpha={k_alpha}"), format!("k_ao={k_ao}")]);
+    assert!(
+        !fixed.lines().any(|l| l.contains("f1-controller")
+            && (l.contains("FAILS") || l.contains("warning") || l.contains("NOT inside"))),
+        "{fixed}"
+    );
+}
+
 /// Algorithm 4.2 end to end: a camera that stays blind. f1 drives to where it last
 /// saw the leader, holds, searches in place, and after `search_timeout_s` stands
 /// still with `leader_lost` (logged from `{r}/control_status`'s stop reason).

@@ -212,6 +212,24 @@ impl Condition {
     pub fn holds(&self) -> bool {
         self.value <= self.bound
     }
+
+    /// For a failing bound on a gain `gain`: the values that satisfy it, or
+    /// that none does (a bound at or below 0: the limits and the (ρ, α)
+    /// range leave nothing to the gain, `instead` says what to change).
+    fn fix(&self, gain: &str, instead: &str) -> String {
+        if self.bound > 0.0 {
+            format!(
+                "any {gain} ≤ {:.4} satisfies it (e.g. {gain} = {:.4})",
+                self.bound,
+                0.9 * self.bound
+            )
+        } else {
+            format!(
+                "no {gain} > 0 satisfies it (its bound is {:.4}): {instead}",
+                self.bound
+            )
+        }
+    }
 }
 
 /// The parameter conditions of chapter 4 for one follower, evaluated (docs/algorithms.md §4).
@@ -287,18 +305,17 @@ impl ConditionReport {
 
     /// Every condition as a line, with ✓ / ✗.
     pub fn lines(&self) -> Vec<String> {
-        let mark = |c: &Condition| if c.holds() { "ok" } else { "FAILS" };
-        let mut out: Vec<String> = [
-            &self.k_rho,
-            &self.k_alpha_printed,
-            &self.k_alpha_corrected,
-            &self.v_follow,
-            &self.omega_follow,
-            &self.k_alpha_o,
-        ]
-        .iter()
-        .map(|c| format!("{}: {:.4} ≤ {:.4} {}", c.name, c.value, c.bound, mark(c)))
-        .collect();
+        let mut out: Vec<String> = self
+            .fixes()
+            .into_iter()
+            .map(|(c, fix)| {
+                let verdict = match fix {
+                    None => "ok".to_owned(),
+                    Some(fix) => format!("FAILS: {fix}"),
+                };
+                format!("{}: {:.4} ≤ {:.4} {verdict}", c.name, c.value, c.bound)
+            })
+            .collect();
         out.push(format!(
             "ξ_α printed = {:.4}, corrected = {:.4}",
             self.xi_alpha_printed, self.xi_alpha_corrected
@@ -318,14 +335,45 @@ impl ConditionReport {
         out
     }
 
+    /// Every condition, with what would satisfy it when it fails.
+    fn fixes(&self) -> [(&Condition, Option<String>); 6] {
+        fn fix(c: &Condition, text: String) -> (&Condition, Option<String>) {
+            (c, (!c.holds()).then_some(text))
+        }
+        let range = "raise v̄_f, or narrow [α_min, α_max] about 0 (ξ_ρ = min cos α grows)";
+        let turn = "raise ω̄_f or ρ_min, or narrow [α_min, α_max] (ξ_α = max |sin α| shrinks)";
+        [
+            fix(&self.k_rho, self.k_rho.fix("k_ρ", range)),
+            fix(&self.k_alpha_printed, self.k_alpha_printed.fix("k_α", turn)),
+            fix(
+                &self.k_alpha_corrected,
+                self.k_alpha_corrected.fix("k_α", turn),
+            ),
+            fix(
+                &self.v_follow,
+                format!("v_follow ≤ {:.4} (v̄_f)", self.v_follow.bound),
+            ),
+            fix(
+                &self.omega_follow,
+                "lower k₂, θ_δ β_δ, γ or v_follow".to_owned(),
+            ),
+            fix(&self.k_alpha_o, self.k_alpha_o.fix("k_αo", "raise ω̄_f")),
+        ]
+    }
+
     /// What `echelon check` and the controller warn about (docs/algorithms.md §4: warn, do
     /// not reject, and saturate).
     pub fn warnings(&self) -> Vec<String> {
         let mut out = Vec::new();
+        let fixes = self.fixes();
+        let fix = |i: usize| fixes[i].1.clone().unwrap_or_default();
         if !self.k_rho.holds() {
             out.push(format!(
-                "(4.10) fails: {} ({:.4} > {:.4}): Theorem 4.1 does not apply; v saturates",
-                self.k_rho.name, self.k_rho.value, self.k_rho.bound
+                "(4.10) fails: {} ({:.4} > {:.4}): Theorem 4.1 does not apply; v saturates; {}",
+                self.k_rho.name,
+                self.k_rho.value,
+                self.k_rho.bound,
+                fix(0)
             ));
         }
         match (
@@ -334,16 +382,19 @@ impl ConditionReport {
         ) {
             (true, true) => {}
             (true, false) => out.push(format!(
-                "(4.10): k_α = {:.4} passes only the printed ξ_α = {:.4} (bound {:.4}), not the corrected ξ_α = {:.4} (bound {:.4}): |ω_f,t| can exceed ω̄_f; ω saturates",
+                "(4.10): k_α = {:.4} passes only the printed ξ_α = {:.4} (bound {:.4}), not the corrected ξ_α = {:.4} (bound {:.4}): |ω_f,t| can exceed ω̄_f; ω saturates; {}",
                 self.k_alpha_printed.value,
                 self.xi_alpha_printed,
                 self.k_alpha_printed.bound,
                 self.xi_alpha_corrected,
-                self.k_alpha_corrected.bound
+                self.k_alpha_corrected.bound,
+                fix(2)
             )),
             _ => out.push(format!(
-                "(4.10) fails: k_α = {:.4} > {:.4} even with the printed ξ_α: Theorem 4.1 does not apply; ω saturates",
-                self.k_alpha_printed.value, self.k_alpha_printed.bound
+                "(4.10) fails: k_α = {:.4} > {:.4} even with the printed ξ_α: Theorem 4.1 does not apply; ω saturates; {}",
+                self.k_alpha_printed.value,
+                self.k_alpha_printed.bound,
+                fix(2)
             )),
         }
         if !self.sets_inside {
@@ -351,10 +402,10 @@ impl ConditionReport {
                 "(4.10): a Theorem 4.1 convergence set is not inside the constraints".to_owned(),
             );
         }
-        for c in [&self.v_follow, &self.omega_follow, &self.k_alpha_o] {
-            if !c.holds() {
+        for (c, fix) in &fixes[3..] {
+            if let Some(fix) = fix {
                 out.push(format!(
-                    "{} fails: {:.4} > {:.4}; the command saturates",
+                    "{} fails: {:.4} > {:.4}; the command saturates; {fix}",
                     c.name, c.value, c.bound
                 ));
             }
