@@ -196,3 +196,40 @@ fn a_replayed_recording_reproduces_the_estimator_bit_for_bit() {
     assert!(total >= 230, "only {total} estimates in 8 s: {stdout}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Free space is where the controller says it is (its region is `Safe`: no
+/// constraint active), not "nothing within 1.2 m": in a corridor 3.1 m wide
+/// with the followers 0.4–0.5 m off its centre line, no sample used to
+/// count, and the free-space metrics described the start only.
+#[test]
+fn free_space_counts_in_a_corridor() {
+    let world = support::write_manifest(
+        "corridor-world",
+        "name = \"corridor\"\n\
+         bounds = { min = [-6.0, -4.0], max = [60.0, 4.0] }\n\
+         [[wall]]\nname = \"south\"\nfrom = [-5.0, -1.55]\nto = [58.0, -1.55]\n\
+         [[wall]]\nname = \"north\"\nfrom = [-5.0, 1.55]\nto = [58.0, 1.55]\n",
+    );
+    let recording = crate::blind::run_lockstep(
+        "launch/sim/flexible.toml",
+        "corridor",
+        &[
+            "duration_s=40".to_owned(),
+            format!("world=\"{}\"", world.display()),
+            "robots.f1.start={ x_m = -2.3, y_m = 0.4, theta_deg = 0.0 }".to_owned(),
+            "robots.f2.start={ x_m = -3.8, y_m = -0.4, theta_deg = 0.0 }".to_owned(),
+        ],
+    );
+    let report = echelon::report::analyse(&recording);
+    for follower in ["f1", "f2"] {
+        let r = &report.robots[follower];
+        assert_eq!(r.collisions, 0, "{follower} collided");
+        let within = r
+            .formation_within_0_2m_free
+            .unwrap_or_else(|| panic!("{follower}: no free-space sample in the corridor"));
+        assert!(
+            within > 0.8,
+            "{follower}: {within:.2} of free samples within 0.2 m"
+        );
+    }
+}

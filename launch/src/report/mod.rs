@@ -35,7 +35,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use interfaces::geometry::{Pose2, angle_diff};
 use interfaces::msg::{
-    BaseCommand, ControlStatus, FormationReference, GroundTruth, LeaderDetection, Message,
+    BaseCommand, ControlStatus, FormationReference, GroundTruth, LeaderDetection, Message, Region,
     RelativePoseEstimate, StopReason,
 };
 use serde::Serialize;
@@ -738,6 +738,35 @@ fn stopped_time(statuses: &[ControlStatus]) -> BTreeMap<String, f64> {
     out
 }
 
+/// Robot `i`'s controller regions by stamp (Definition 3.3 / 5.2: where its
+/// constraints stand), when its control status is recorded and its strategy
+/// has regions; free space is then `Safe` (W = 1: outside every constraint's
+/// dangerous and transition bands), whatever the geometry around it.
+fn regions_of(rec: &Recording, i: usize) -> Option<BTreeMap<u64, Region>> {
+    let name = rec.manifest.as_ref()?.robots.keys().nth(i)?;
+    let regions: BTreeMap<u64, Region> = rec
+        .statuses
+        .get(name)?
+        .iter()
+        .filter_map(|s| Some((s.header.stamp_ns, s.region()?)))
+        .filter(|(_, r)| *r != Region::NotApplicable)
+        .collect();
+    (!regions.is_empty()).then_some(regions)
+}
+
+/// In free space at `stamp`: by the controller's region when it has one for
+/// that stamp, else by `geometric` (clearance from obstacles).
+fn free_at(
+    regions: Option<&BTreeMap<u64, Region>>,
+    stamp: u64,
+    geometric: impl FnOnce() -> bool,
+) -> bool {
+    match regions.and_then(|r| r.get(&stamp)) {
+        Some(region) => *region == Region::Safe,
+        None => geometric(),
+    }
+}
+
 /// Robots farther than this from every obstacle, on a path bent less than
 /// [`FREE_BEND_RAD`] between slot and leader, are in "free space" (docs/algorithms.md §6:
 /// fluctuations are expected only near obstacles and turns).
@@ -759,6 +788,7 @@ pub fn formation_samples(
 ) -> Vec<(f64, f64, bool)> {
     let mut path: Vec<Pose2> = Vec::with_capacity(rec.truths.len());
     let mut samples = Vec::new();
+    let regions = regions_of(rec, i);
     for t in &rec.truths {
         let (Some(me), Some(lead)) = (t.robot(i), t.robot(leader)) else {
             continue;
@@ -779,7 +809,10 @@ pub fn formation_samples(
                     .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
             })
         };
-        let is_free = bend < FREE_BEND_RAD && clear(me.pose) && clear(lead.pose);
+        let is_free = bend < FREE_BEND_RAD
+            && free_at(regions.as_ref(), t.header.stamp_ns, || {
+                clear(me.pose) && clear(lead.pose)
+            });
         samples.push((time(t.header.stamp_ns), e, is_free));
     }
     samples
@@ -957,6 +990,7 @@ pub fn tracking_samples(
         .iter()
         .map(|r| (r.header.stamp_ns, r))
         .collect();
+    let regions = regions_of(rec, i);
     rec.truths
         .iter()
         .filter_map(|t| {
@@ -964,9 +998,11 @@ pub fn tracking_samples(
             let xd = reference.get(&t.header.stamp_ns)?.pose;
             let p_d = xd.transform_point(slot);
             let e = (me.x - p_d[0]).hypot(me.y - p_d[1]);
-            let free = scene.is_none_or(|s| {
-                s.clearance([me.x, me.y])
-                    .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+            let free = free_at(regions.as_ref(), t.header.stamp_ns, || {
+                scene.is_none_or(|s| {
+                    s.clearance([me.x, me.y])
+                        .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
+                })
             });
             Some((time(t.header.stamp_ns), e, free))
         })
