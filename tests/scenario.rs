@@ -106,8 +106,20 @@ fn check_warns_when_the_leader_path_is_tighter_than_the_formation_allows() {
         );
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
-    // 1 m corners: curvature 1 1/m, inside the flexible range [-4, 4].
-    assert!(!check(&[]).contains("Theorem 5.2"));
+    // 1 m corners: curvature 1 1/m, inside the flexible range [-4, 4], and
+    // every slot clear of the others.
+    let shipped = check(&[]);
+    assert!(!shipped.contains("Theorem 5.2"), "{shipped}");
+    assert!(!shipped.contains("apart on the leader's path"), "{shipped}");
+    // 0.3 m corners: inside the flexible range too, but f1's slot cuts in to
+    // 0.80 m from the leader, inside f1's r_n (0.81 m): said, with where.
+    let corner = check(&["process.leader-controller.params.path.corner_radius_m=0.3"]);
+    assert!(!corner.contains("Theorem 5.2"), "{corner}");
+    assert!(
+        corner.contains("f1's slot and leader (r_n = 0.81 m) come 0.80 m apart")
+            && corner.contains("of its arc length (near ("),
+        "{corner}"
+    );
     // 0.1 m corners: curvature 10 1/m, which f1 and f2 cannot hold.
     let tight = check(&["process.leader-controller.params.path.corner_radius_m=0.1"]);
     assert!(

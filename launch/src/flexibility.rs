@@ -71,3 +71,134 @@ pub fn path_warning(manifest: &Manifest) -> Result<Option<String>> {
         )))
     }
 }
+
+/// Where the leader's planned path brings two robots of the formation too
+/// close: followers on their slots (`slot_along_m` behind the leader along its
+/// path, `slot_left_m` to its left) and the leader on its path, sampled every
+/// [`CLEARANCE_STEP_M`] of the leader's arc length. A follower and its leader
+/// must stay farther apart than the follower's `r_n` (its controller keeps
+/// it, against the leader only); two followers than the sum of their bodies'
+/// circumscribed radii (no controller keeps that). One warning per pair, with
+/// the stretch of the path and the closest distance. Curvature inside the
+/// flexible range (Theorem 5.2) does not imply this: on a tight corner the
+/// slot behind the leader along the path cuts in towards it.
+pub fn slot_clearance_warnings(manifest: &Manifest) -> Result<Vec<String>> {
+    let Some(path) = leader_path(manifest) else {
+        return Ok(Vec::new());
+    };
+    let path = path.path()?;
+    let Some(driver) = manifest.processes.iter().find_map(|p| {
+        let params: controller::ControllerParams =
+            toml::Value::Table(p.params.clone()).try_into().ok()?;
+        params.path.as_ref().and(p.robot.clone())
+    }) else {
+        return Ok(Vec::new());
+    };
+    // The followers on the driver's path: (name, slot, r_n against the leader, body radius).
+    let mut followers = Vec::new();
+    for p in manifest.processes.iter().filter(|p| p.kind == "reference") {
+        let Some(robot) = p.robot.as_deref() else {
+            continue;
+        };
+        if manifest.robots.get(robot).and_then(|r| r.leader.as_deref()) != Some(driver.as_str()) {
+            continue;
+        }
+        let params: reference::Params = toml::Value::Table(p.params.clone())
+            .try_into()
+            .with_context(|| format!("process {}", p.name))?;
+        let r_n = manifest
+            .processes
+            .iter()
+            .filter(|c| c.kind == "controller" && c.robot.as_deref() == Some(robot))
+            .find_map(|c| {
+                let params: controller::ControllerParams =
+                    toml::Value::Table(c.params.clone()).try_into().ok()?;
+                params.flexible.map(|f| f.r_n_m)
+            });
+        let radius = crate::scenario::placement(manifest, Some(robot))?
+            .robot
+            .radius_m;
+        followers.push((
+            robot.to_owned(),
+            params.slot_along_m,
+            params.slot_left_m,
+            r_n,
+            radius,
+        ));
+    }
+    if followers.is_empty() {
+        return Ok(Vec::new());
+    }
+    let slot_at = |s: f64, along: f64, left: f64| {
+        let p = path.at(s - along);
+        let (sin, cos) = p.heading_rad.sin_cos();
+        [p.position[0] - left * sin, p.position[1] + left * cos]
+    };
+    // Pairs: (a, b, limit, description).
+    let mut pairs: Vec<(Option<usize>, usize, f64, String)> = Vec::new();
+    for (i, (name, _, _, r_n, _)) in followers.iter().enumerate() {
+        if let Some(r_n) = r_n {
+            pairs.push((
+                None,
+                i,
+                *r_n,
+                format!("{name}'s slot and {driver} (r_n = {r_n} m)"),
+            ));
+        }
+        for (j, (other, _, _, _, radius)) in followers.iter().enumerate().skip(i + 1) {
+            let limit = followers[i].4 + radius;
+            pairs.push((
+                Some(j),
+                i,
+                limit,
+                format!("the slots of {name} and {other} (their bodies: {limit:.3} m)"),
+            ));
+        }
+    }
+    let mut out = Vec::new();
+    for (a, b, limit, what) in pairs {
+        // The first too-close stretch (from, to, closest, where), and how many more.
+        let mut first: Option<(f64, f64, f64, [f64; 2])> = None;
+        let (mut inside, mut more) = (false, 0usize);
+        let (along_b, left_b) = (followers[b].1, followers[b].2);
+        let start = along_b.max(a.map_or(0.0, |a| followers[a].1));
+        let steps = ((path.length() - start).max(0.0) / CLEARANCE_STEP_M) as usize;
+        for k in 0..=steps {
+            let s = start + k as f64 * CLEARANCE_STEP_M;
+            let pb = slot_at(s, along_b, left_b);
+            let pa = match a {
+                None => path.at(s).position,
+                Some(a) => slot_at(s, followers[a].1, followers[a].2),
+            };
+            let d = (pa[0] - pb[0]).hypot(pa[1] - pb[1]);
+            let was_inside = inside;
+            inside = d < limit;
+            if !inside {
+                continue;
+            }
+            match &mut first {
+                None => first = Some((s, s, d, pb)),
+                Some(f) if was_inside && more == 0 => {
+                    f.1 = s;
+                    if d < f.2 {
+                        (f.2, f.3) = (d, pb);
+                    }
+                }
+                Some(_) if !was_inside => more += 1,
+                Some(_) => {}
+            }
+        }
+        if let Some((s0, s1, dmin, at)) = first {
+            out.push(format!(
+                "{what} come {dmin:.2} m apart on the leader's path from {s0:.1} m to {s1:.1} m of its arc length (near ({:.1}, {:.1})){}: widen the path's corners (corner_radius_m) or move the slots",
+                at[0],
+                at[1],
+                if more > 0 { format!(", and in {more} more stretch(es)") } else { String::new() }
+            ));
+        }
+    }
+    Ok(out)
+}
+
+/// The step of the leader's arc length at which slot clearances are sampled (m).
+pub const CLEARANCE_STEP_M: f64 = 0.05;

@@ -161,6 +161,18 @@ fn main() -> ExitCode {
                     manifest::chain_text(&e)
                 ),
             }
+            match echelon::flexibility::slot_clearance_warnings(&m) {
+                Ok(warnings) => {
+                    for warning in warnings {
+                        eprintln!("echelon: warning: {}: {warning}", file.display());
+                    }
+                }
+                Err(e) => eprintln!(
+                    "echelon: warning: {}: slot clearances not checked: {}",
+                    file.display(),
+                    manifest::chain_text(&e)
+                ),
+            }
             // Chapter 4: (4.10), (4.13), k_αo per leader_follower controller.
             for (process, report) in echelon::chapter4::conditions(&m) {
                 for line in report.lines() {
