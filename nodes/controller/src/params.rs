@@ -105,7 +105,7 @@ pub struct ControllerParams {
     pub virtual_structure: Option<VirtualStructureParams>,
 }
 
-/// `[flexible]`: Table 5.1 by default.
+/// `[flexible]`: Table 5.1 by default, but r_n = 0.81 m (two P3-AT bodies; Table 5.1 prints 0.5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FlexibleParams {
@@ -153,7 +153,9 @@ impl Default for FlexibleParams {
             r_o_m: 0.5,
             delta_o_m: 0.3,
             mu_o_m: 0.2,
-            r_n_m: 0.5,
+            // Table 5.1 prints 0.5 m, less than two P3-AT bodies (0.804 m between
+            // base origins: `echelon check` refuses it); the default keeps them apart.
+            r_n_m: 0.81,
             delta_n_m: 0.3,
             mu_n_m: 0.2,
             sensing_range_m: 3.0,
