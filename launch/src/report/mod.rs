@@ -15,6 +15,9 @@
 //!   `gaps` (`from_s`, `to_s`: the last ground truth recorded before and the
 //!   first after, on the report's time axis; nothing stamped strictly between
 //!   is in the recording);
+//! - `lost`: ground truths published and not recorded inside a segment (their
+//!   sequence numbers jump: the recorder could not keep up), each stretch
+//!   with how many;
 //! - `truncated`: the run's end is missing (its last segment was cut short,
 //!   as by a SIGKILL, or is damaged); what is there is reported;
 //! - `damage`: a segment could not be read to its end (a bad CRC, chunks out
@@ -809,10 +812,12 @@ pub fn formation_samples(
                     .is_none_or(|(d, _)| d > FREE_CLEARANCE_M)
             })
         };
+        // The follower by its controller's region; the leader (whose path
+        // controller has none) by its clearance: its own avoidance bends the
+        // path the slot lies on.
         let is_free = bend < FREE_BEND_RAD
-            && free_at(regions.as_ref(), t.header.stamp_ns, || {
-                clear(me.pose) && clear(lead.pose)
-            });
+            && clear(lead.pose)
+            && free_at(regions.as_ref(), t.header.stamp_ns, || clear(me.pose));
         samples.push((time(t.header.stamp_ns), e, is_free));
     }
     samples
