@@ -6,37 +6,12 @@
 //! recording: the robot stands as `laser_blind` while blind, moves again
 //! when its beams return, and nothing collides.
 
-use std::time::Duration;
-
 use interfaces::msg::StopReason;
 
-use crate::support::{self, LaunchedStack, unique_domain};
+use crate::support::run_lockstep;
 
-const RUN_TIMEOUT: Duration = Duration::from_secs(600);
 /// The laser fails completely over [FROM, TO) of stack time (s).
 const FAULT: (f64, f64) = (8.0, 12.0);
-const RUN_S: f64 = 20.0;
-
-/// Runs `manifest` in lockstep with `sets` (`--set` arguments) for
-/// [`RUN_S`] unless they say otherwise, recorded; returns the recording.
-pub fn run_lockstep(manifest: &str, tag: &str, sets: &[String]) -> echelon::report::Recording {
-    let dir = std::env::temp_dir().join(format!("echelon-{tag}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join("run.mcap");
-    let record = path.display().to_string();
-    let duration = format!("duration_s={RUN_S}");
-    let mut args = vec!["--record", record.as_str(), "--set", duration.as_str()];
-    for set in sets {
-        args.extend(["--set", set.as_str()]);
-    }
-    let domain = unique_domain(tag);
-    let mut stack = LaunchedStack::launch(&support::repo().join(manifest), &domain, &args);
-    let status = stack.wait_exit(RUN_TIMEOUT).expect("the run did not end");
-    assert!(status.success(), "{manifest} failed: {:#?}", stack.log);
-    let recording = echelon::report::read(&path).unwrap();
-    std::fs::remove_dir_all(&dir).unwrap();
-    recording
-}
 
 /// Runs `manifest` with `robot`'s laser failing over [`FAULT`].
 fn blind_run(manifest: &str, robot: &str) -> echelon::report::Recording {

@@ -7,8 +7,7 @@
 
 use interfaces::msg::{ControlStatus, StopReason};
 
-use crate::blind::run_lockstep;
-use crate::support;
+use crate::support::{self, run_lockstep};
 
 /// Table 5.1's world with a post beside f1's start ((-2.3, -0.4), heading +x).
 fn world_with_a_post_beside_f1(tag: &str) -> std::path::PathBuf {

@@ -222,7 +222,7 @@ fn free_space_counts_in_a_corridor() {
          [[wall]]\nname = \"south\"\nfrom = [-5.0, -1.55]\nto = [58.0, -1.55]\n\
          [[wall]]\nname = \"north\"\nfrom = [-5.0, 1.55]\nto = [58.0, 1.55]\n",
     );
-    let recording = crate::blind::run_lockstep(
+    let recording = support::run_lockstep(
         "launch/sim/flexible.toml",
         "corridor",
         &[

@@ -251,3 +251,27 @@ pub fn assert_safe_run(
         );
     }
 }
+
+/// Runs the shipped `manifest` (from the repository root) with `sets`
+/// (`--set` arguments; 20 s of stack time unless they say otherwise),
+/// recorded; returns the recording.
+pub fn run_lockstep(manifest: &str, tag: &str, sets: &[String]) -> echelon::report::Recording {
+    let dir = std::env::temp_dir().join(format!("echelon-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.mcap");
+    let record = path.display().to_string();
+    let duration = "duration_s=20".to_owned();
+    let mut args = vec!["--record", record.as_str(), "--set", duration.as_str()];
+    for set in sets {
+        args.extend(["--set", set.as_str()]);
+    }
+    let domain = unique_domain(tag);
+    let mut stack = LaunchedStack::launch(&repo().join(manifest), &domain, &args);
+    let status = stack
+        .wait_exit(Duration::from_secs(600))
+        .expect("the run did not end");
+    assert!(status.success(), "{manifest} failed: {:#?}", stack.log);
+    let recording = echelon::report::read(&path).unwrap();
+    std::fs::remove_dir_all(&dir).unwrap();
+    recording
+}
